@@ -1,0 +1,1 @@
+"""Data layer: the GeoImageTable contract, readers, splits and the SynthTown generator."""

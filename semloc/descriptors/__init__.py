@@ -1,0 +1,1 @@
+"""Image descriptors: hand-crafted baselines (and, later, learnt ones) and their stores."""

@@ -1,0 +1,48 @@
+"""Descriptors of whole tables for the non-learnt baselines, with a progress bar.
+
+``thumbnail`` reads each RGB image; ``sd_handcrafted_gt`` reads each ground-truth
+label map (``label_path``) and applies the class-ratio pyramid (Eq. 3.1), which is
+the upper bound of the hand-crafted SD-VL: what it scores with a perfect segmenter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from rich.progress import track
+
+from semloc.data.images import load_label, load_rgb
+from semloc.data.table import GeoImageTable
+from semloc.descriptors.handcrafted import class_ratio_pyramid
+from semloc.descriptors.thumbnail import grey_thumbnail
+from semloc.errors import SemlocInputError
+
+
+def _thumbnail(table: GeoImageTable, row) -> np.ndarray:
+    return grey_thumbnail(load_rgb(table.resolve(row.path)))
+
+
+def _sd_handcrafted_gt(table: GeoImageTable, row) -> np.ndarray:
+    if not row.label_path:
+        raise SemlocInputError(
+            f"{table.source}: row {row.path!r} has no label_path (needed by sd_handcrafted_gt)"
+        )
+    return class_ratio_pyramid(load_label(table.resolve(row.label_path)))
+
+
+BASELINES: dict[str, Callable[[GeoImageTable, object], np.ndarray]] = {
+    "thumbnail": _thumbnail,
+    "sd_handcrafted_gt": _sd_handcrafted_gt,
+}
+
+
+def describe_table(table: GeoImageTable, method: str, progress: bool = True) -> np.ndarray:
+    """(n, d) float32 descriptors of every row of ``table`` with a named baseline method."""
+    if method not in BASELINES:
+        raise SemlocInputError(f"unknown method {method!r}; expected one of {sorted(BASELINES)}")
+    fn = BASELINES[method]
+    rows = table.df.itertuples(index=False)
+    if progress:
+        rows = track(rows, total=len(table), description=f"{method:>18}", transient=True)
+    return np.stack([fn(table, row) for row in rows]).astype(np.float32)

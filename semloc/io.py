@@ -1,0 +1,72 @@
+"""Atomic file writing: nothing a user wrote is ever left half-written.
+
+Every output is written to a temporary file in the destination folder and then
+renamed over the target (``os.replace`` is atomic on POSIX), so an interrupted
+job leaves either the old file or the new one, never a truncated one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from semloc.errors import SemlocInputError
+
+
+@contextmanager
+def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``target``; rename it onto ``target`` on success."""
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise SemlocInputError(
+            f"{target.parent}: output folder not writable ({exc.strerror})"
+        ) from None
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_bytes_atomic(target: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``target`` atomically."""
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_text_atomic(target: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``target`` atomically."""
+    write_bytes_atomic(target, text.encode("utf-8"))
+
+
+def write_json_atomic(target: str | os.PathLike, obj: Any) -> None:
+    """Write ``obj`` as indented, key-sorted JSON to ``target`` atomically."""
+    write_text_atomic(target, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def write_with_atomic(target: str | os.PathLike, writer: Callable[[Path], None]) -> None:
+    """Call ``writer(tmp_path)`` and rename the result onto ``target``.
+
+    For libraries that want a path (``PIL.Image.save``, ``matplotlib.savefig``).
+    The temporary file keeps the target's suffix so format detection works.
+    """
+    target = Path(target)
+    with atomic_path(target) as tmp:
+        real_tmp = tmp.with_suffix(target.suffix)
+        try:
+            writer(real_tmp)
+            os.replace(real_tmp, tmp)
+        finally:
+            if real_tmp.exists():
+                real_tmp.unlink()
