@@ -54,6 +54,9 @@ def test_empty_and_no_ground_truth():
         GeoImageTable.from_records(recs)
     t = GeoImageTable.from_records(recs, positives={"q/0.png": ["t/0.png"]})
     assert not t.has_positions
+    queries = t.select(role="query")  # the query subset keeps its ground truth
+    assert queries.positives == {"q/0.png": ["t/0.png"]}
+    assert t.select(role="database").positives == {}
     with pytest.raises(SemlocInputError, match="unknown database image 'nope'"):
         GeoImageTable.from_records(recs, positives={"q/0.png": ["nope"]})
 

@@ -153,12 +153,15 @@ class GeoImageTable:
             )
 
     def _validate_positives(self) -> None:
+        """Keys must be query rows; values database rows, unless this table holds only queries
+        (a query subset keeps its ground truth, which points at a database held elsewhere)."""
         paths = dict(zip(self.df["path"], self.df["role"], strict=True))
+        has_database = "database" in paths.values()
         for q, dbs in self.positives.items():
             if paths.get(q) != "query":
                 raise SemlocInputError(f"{self.source}: positives refer to unknown query {q!r}")
             for d in dbs:
-                if paths.get(d) != "database":
+                if has_database and paths.get(d) != "database":
                     raise SemlocInputError(
                         f"{self.source}: positives of {q!r} refer to unknown database image {d!r}"
                     )
@@ -194,12 +197,21 @@ class GeoImageTable:
         return self.df[["lat", "lon"]].to_numpy(dtype=np.float64)
 
     def subset(self, mask_or_rows, source: str | None = None) -> GeoImageTable:
-        """A new table of the selected rows (explicit positives restricted to them)."""
+        """A new table of the selected rows.
+
+        Explicit positives are kept for the selected queries; their database lists are
+        restricted to the selected database rows unless no database row is selected.
+        """
         sub = self.df.loc[mask_or_rows].reset_index(drop=True)
         pos = None
         if self.positives is not None:
             keep = set(sub["path"])
-            pos = {q: [d for d in ds if d in keep] for q, ds in self.positives.items() if q in keep}
+            keep_db = keep if (sub["role"] == "database").any() else None
+            pos = {
+                q: [d for d in ds if keep_db is None or d in keep_db]
+                for q, ds in self.positives.items()
+                if q in keep
+            }
         return GeoImageTable(sub, root=self.root, positives=pos, source=source or self.source)
 
     def select(
