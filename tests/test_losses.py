@@ -1,0 +1,64 @@
+import pytest
+import torch
+
+from semloc.errors import SemlocInputError
+from semloc.losses import triplet_ranking_loss
+
+# Two tuples in 2-D, margin m = 0.1, squared Euclidean distances (Eq. 3.4):
+# tuple 0: q=(0,0) p=(0.1,0): d2(q,p)=0.01
+#   n=(0.2,0): 0.01+0.1-0.04 = 0.07;  n=(0.3,0): 0.01+0.1-0.09 = 0.02;
+#   n=(1,0):   0.01+0.1-1.00 < 0 -> 0;                         L0 = 0.09
+# tuple 1: q=(0,0) p=(0,0.3): d2(q,p)=0.09
+#   n=(0,0.2): 0.09+0.1-0.04 = 0.15;  n=(0.5,0): 0.09+0.1-0.25 < 0 -> 0;
+#   n=(0,0.1): 0.09+0.1-0.01 = 0.18 -> L1 = 0.33, or 0.15 when it is padding
+QUERY = torch.zeros(2, 2)
+POSITIVE = torch.tensor([[0.1, 0.0], [0.0, 0.3]])
+NEGATIVES = torch.tensor(
+    [[[0.2, 0.0], [0.3, 0.0], [1.0, 0.0]], [[0.0, 0.2], [0.5, 0.0], [0.0, 0.1]]]
+)
+
+
+def test_matches_the_hand_computation():
+    loss = triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, margin=0.1)
+    assert float(loss) == pytest.approx((0.09 + 0.33) / 2)
+    total = triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, margin=0.1, reduction="sum")
+    assert float(total) == pytest.approx(0.42)
+
+
+def test_masked_negatives_contribute_nothing():
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    negatives = NEGATIVES.clone()
+    negatives[1, 2] = 1e6  # padding content is irrelevant
+    loss = triplet_ranking_loss(QUERY, POSITIVE, negatives, 0.1, negative_mask=mask)
+    assert float(loss) == pytest.approx((0.09 + 0.15) / 2)
+    all_padding = torch.zeros_like(mask)
+    assert float(triplet_ranking_loss(QUERY, POSITIVE, negatives, negative_mask=all_padding)) == 0
+
+
+def test_zero_loss_and_zero_gradient_once_the_margin_holds():
+    query = torch.zeros(1, 3, requires_grad=True)
+    positive = torch.tensor([[0.1, 0.0, 0.0]])
+    negatives = torch.tensor([[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]])  # d2 = 1 > 0.01 + 0.1
+    loss = triplet_ranking_loss(query, positive, negatives)
+    loss.backward()
+    assert loss.item() == 0.0
+    assert torch.count_nonzero(query.grad) == 0
+
+
+def test_gradient_pulls_the_positive_and_pushes_the_negatives():
+    query = QUERY.clone().requires_grad_()
+    triplet_ranking_loss(query, POSITIVE, NEGATIVES).backward()
+    # tuple 0 has two violating negatives, so dL0/dq = 2*2(q-p) - 2(q-n1) - 2(q-n2);
+    # at q = 0, x-component: (-0.4 + 0.4 + 0.6) = 0.6, halved by the mean over 2 tuples
+    torch.testing.assert_close(query.grad[0], torch.tensor([0.3, 0.0]))
+
+
+def test_shape_and_reduction_errors():
+    with pytest.raises(SemlocInputError, match="must both be"):
+        triplet_ranking_loss(QUERY, POSITIVE[:1], NEGATIVES)
+    with pytest.raises(SemlocInputError, match=r"must be \(B, N, D\)"):
+        triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES[:, :, :1])
+    with pytest.raises(SemlocInputError, match="negative_mask"):
+        triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, negative_mask=torch.ones(2, 2).bool())
+    with pytest.raises(SemlocInputError, match="reduction"):
+        triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, reduction="max")
