@@ -86,19 +86,22 @@ class NetVLAD(nn.Module):
         return self.num_clusters * self.dim
 
     @torch.no_grad()
-    def initialise(self, centroids: Tensor, local_features: Tensor | None = None) -> None:
+    def initialise(
+        self, centroids: Tensor, local_features: Tensor | None = None, alpha: float | None = None
+    ) -> None:
         """Set the centroids ``(K, D)`` and the soft assignment ``w_k = 2 alpha c_k / ||c_k||``,
         ``b_k = -alpha`` (the paper's form with unit-norm directions, as in the reference
         vladv1); alpha from :func:`soft_assignment_alpha` on ``local_features`` ``(N, D)``
-        unless fixed at construction. Residuals use the raw centroids."""
+        unless fixed at construction or given (e.g. restored from a centroid cache).
+        Residuals use the raw centroids."""
         if tuple(centroids.shape) != (self.num_clusters, self.dim):
             raise SemlocInputError(
                 f"NetVLAD centroids: expected shape {(self.num_clusters, self.dim)}, "
                 f"got {tuple(centroids.shape)}"
             )
-        if self.fixed_alpha is None and local_features is None:
+        alpha = self.fixed_alpha if alpha is None else alpha
+        if alpha is None and local_features is None:
             raise SemlocInputError("NetVLAD.initialise needs local_features to derive alpha")
-        alpha = self.fixed_alpha
         if alpha is None:
             alpha = soft_assignment_alpha(centroids, local_features)
         centroids = centroids.to(self.centroids)

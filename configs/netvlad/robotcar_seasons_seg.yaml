@@ -1,0 +1,65 @@
+# SD-VL (NetVLAD on DeepLabV3+ Retrained-2 masks), thesis settings (Sections 3.4, 4.3-4.4): AlexNet cropped at conv5 (16K-d), K=64,
+# trainable from conv2, SGD lr 1e-4 / momentum 0.9 / weight decay 1e-3, margin 0.1,
+# 15 epochs, 4 tuples per batch (query, nearest-GPS positive, 10 hard negatives),
+# TNS 25.0 m, cache recomputed every 1000 queries; best epoch by Recall@5.
+# Needs the dataset (root) and torchvision's AlexNet ImageNet file
+# ($TORCH_HOME/hub/checkpoints/alexnet-owt-7be5be79.pth); a GPU is advisable.
+seed_everything: 0
+trainer:
+  accelerator: auto
+  devices: 1
+  max_epochs: 15
+  log_every_n_steps: 50
+  num_sanity_val_steps: 0
+  default_root_dir: runs/netvlad/robotcar_seasons_seg
+  logger:
+    class_path: lightning.pytorch.loggers.TensorBoardLogger
+    init_args:
+      save_dir: runs/netvlad
+      name: robotcar_seasons_seg
+  callbacks:
+    - class_path: semloc.callbacks.RetrievalValidation
+      init_args:
+        radius_m: 25.0
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
+      init_args:
+        monitor: val/recall@5
+        mode: max
+        filename: best-{epoch:02d}
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
+      init_args:
+        filename: last
+        enable_version_counter: false
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+model:
+  class_path: semloc.tasks.place_recognition.PlaceRecognitionModule
+  init_args:
+    backbone: alexnet
+    pretrained: imagenet
+    trainable_from: conv2
+    num_clusters: 64
+    margin: 0.1
+    lr: 0.0001
+    momentum: 0.9
+    weight_decay: 0.001
+    tns_m: 25.0
+    positive_mode: gps_nearest
+    positive_radius_m: 10.0
+    n_negatives: 10
+    cache_refresh: 1000
+    centroids_cache: runs/netvlad/robotcar_seasons_seg/centroids.pt
+    centroid_images: 500
+    centroid_features_per_image: 100
+data:
+  root: /data/RobotCar-Seasons
+  format: robotcar-seasons
+  modality: segmentation
+  mask_dir: runs/segmentation/retrained2_masks   # predicted masks of DeepLabV3+ Retrained-2
+  image_size: [240, 320]
+  batch_size: 4
+  eval_batch_size: 32
+  num_workers: 4
+  query_traversals: [overcast-winter]
+  resplit: true
+  split_gap_m: 25.0
+  split_variant: 0

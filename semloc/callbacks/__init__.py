@@ -1,0 +1,5 @@
+"""Lightning callbacks shared by the segmentation, place-recognition and fusion tasks."""
+
+from semloc.callbacks.retrieval_validation import RetrievalValidation
+
+__all__ = ["RetrievalValidation"]

@@ -1,0 +1,112 @@
+"""RetrievalValidation: localization recall of any task that can ``embed(batch)``.
+
+The datamodule's validation (and test) loaders are ``[database, queries]``; the task's
+``validation_step`` returns ``embed(batch)`` (an (N, D) tensor). At epoch end this
+callback searches the queries against the database (exact L2), and logs
+``val/recall@1``, ``val/recall@5``, ``val/recall@10``, ``val/top1_recall@25m`` (thesis
+Section 4.1) and, when the split has several query conditions, ``val/recall@5/<cond>``.
+``ModelCheckpoint(monitor="val/recall@5", mode="max")`` then keeps the best epoch, as
+the thesis picks its best model by Recall@5. It also logs a grid of queries with their
+top matches to TensorBoard.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.loggers import TensorBoardLogger
+
+from semloc.callbacks.retrieval_grid import retrieval_grid
+from semloc.metrics import evaluate, is_positive_matrix, positives_from_table
+from semloc.retrieval import exact_search
+
+DATABASE, QUERIES = 0, 1
+
+
+class RetrievalValidation(L.Callback):
+    """Embed, search and score the validation/test split every epoch.
+
+    Args:
+        radius_m: a retrieved image is correct within this distance (25 m).
+        ns: the N of the logged Recall@N.
+        grid_queries: how many queries the TensorBoard image grid shows (0: none).
+        grid_top: matches per query in the grid.
+    """
+
+    def __init__(
+        self,
+        radius_m: float = 25.0,
+        ns: Sequence[int] = (1, 5, 10),
+        grid_queries: int = 6,
+        grid_top: int = 3,
+    ) -> None:
+        self.radius_m = radius_m
+        self.ns = tuple(ns)
+        self.grid_queries = grid_queries
+        self.grid_top = grid_top
+        self._outputs: dict[int, list[torch.Tensor]] = {}
+
+    # ---------------------------------------------------------- collection
+    def _reset(self, *_) -> None:
+        self._outputs = {DATABASE: [], QUERIES: []}
+
+    def _collect(self, outputs, dataloader_idx: int) -> None:
+        self._outputs[dataloader_idx].append(outputs.detach().float().cpu())
+
+    on_validation_epoch_start = _reset
+    on_test_epoch_start = _reset
+
+    def on_validation_batch_end(
+        self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0
+    ):
+        self._collect(outputs, dataloader_idx)
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        self._collect(outputs, dataloader_idx)
+
+    # ------------------------------------------------------------- scoring
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if not trainer.sanity_checking:
+            self._score(trainer, pl_module, "val")
+
+    def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._score(trainer, pl_module, "test")
+
+    def _score(self, trainer: L.Trainer, pl_module: L.LightningModule, split: str) -> None:
+        database, queries = trainer.datamodule.split(split)
+        db_desc = torch.cat(self._outputs[DATABASE]).numpy()
+        q_desc = torch.cat(self._outputs[QUERIES]).numpy()
+        if len(db_desc) != len(database) or len(q_desc) != len(queries):
+            return  # a partial epoch (limit_val_batches): nothing comparable to log
+        k = min(max(self.ns), len(database))
+        found = exact_search(q_desc, db_desc, k=k)
+        result = evaluate(
+            found.indices, queries, database, radius_m=self.radius_m, ns=range(1, k + 1)
+        )
+        metrics = {f"{split}/recall@{n}": result["recall@N"][n] for n in self.ns if n <= k}
+        if "top1_recall@D" in result:
+            top1 = result["top1_recall@D"][self.radius_m]
+            metrics[f"{split}/top1_recall@{self.radius_m:g}m"] = top1
+        if len(result["per_condition"]) > 1 and k >= 5:
+            for cond, per in result["per_condition"].items():
+                metrics[f"{split}/recall@5/{cond}"] = per["recall@N"][5]
+        pl_module.log_dict({key: float(v) for key, v in metrics.items()}, sync_dist=False)
+        self._log_grid(trainer, found.indices, database, queries, split)
+
+    def _log_grid(
+        self, trainer: L.Trainer, ranked: np.ndarray, database, queries, split: str
+    ) -> None:
+        logger = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
+        if logger is None or self.grid_queries <= 0:
+            return
+        top = ranked[:, : self.grid_top]
+        hits = is_positive_matrix(top, positives_from_table(queries, database, self.radius_m))
+        picks = np.linspace(0, len(queries) - 1, min(self.grid_queries, len(queries))).astype(int)
+        dm = trainer.datamodule
+        grid = retrieval_grid(dm.dataset(queries).read, dm.dataset(database).read, picks, top, hits)
+        logger.experiment.add_image(
+            f"{split}/retrievals", grid, global_step=trainer.global_step, dataformats="HWC"
+        )

@@ -1,0 +1,86 @@
+"""Torch datasets over a GeoImageTable: one image (RGB or colour-coded mask) per row.
+
+``modality="rgb"`` reads the photograph; ``modality="segmentation"`` reads a label
+map and colour-codes it with the CamVid palette, which is the input of the SD-VL
+network (thesis Section 3.4.2). Label maps come from the table's ``label_path``
+(ground truth) or, with ``mask_dir``, from a segmentation model's predictions
+written as ``<mask_dir>/<path with .png suffix>``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import albumentations as A
+import numpy as np
+import torch
+from albumentations.pytorch import ToTensorV2
+from torch.utils.data import Dataset
+
+from semloc.data.images import load_label, load_rgb
+from semloc.data.palette import colorize
+from semloc.data.table import GeoImageTable
+from semloc.errors import SemlocInputError
+
+Modality = Literal["rgb", "segmentation"]
+
+
+def build_transform(
+    image_size: tuple[int, int], augment: bool = False, modality: Modality = "rgb"
+) -> A.Compose:
+    """Resize to (H, W), optional photometric augmentation (RGB only), scale to [0, 1].
+
+    Colour-coded masks are resized with nearest neighbour so no new colours appear.
+    Per-network normalisation happens inside the model (``Backbone.forward``).
+    """
+    h, w = image_size
+    interpolation = 0 if modality == "segmentation" else 1  # cv2.INTER_NEAREST / LINEAR
+    steps: list = [A.Resize(h, w, interpolation=interpolation)]
+    if augment and modality == "rgb":
+        steps.append(A.ColorJitter(0.3, 0.3, 0.2, 0.02, p=0.8))
+    steps += [A.ToFloat(max_value=255.0), ToTensorV2()]
+    return A.Compose(steps)
+
+
+def mask_path(mask_dir: Path, image_path: str) -> Path:
+    """Where a predicted label map of ``image_path`` lives under ``mask_dir``."""
+    return mask_dir / Path(image_path).with_suffix(".png")
+
+
+class GeoImageDataset(Dataset):
+    """Rows of a table as ``{"image": (3, H, W) float tensor, "index": row}`` samples."""
+
+    def __init__(
+        self,
+        table: GeoImageTable,
+        transform: A.Compose,
+        modality: Modality = "rgb",
+        mask_dir: str | Path | None = None,
+    ) -> None:
+        if modality not in ("rgb", "segmentation"):
+            raise SemlocInputError(f"modality must be rgb or segmentation, got {modality!r}")
+        if modality == "segmentation" and mask_dir is None and (table.df["label_path"] == "").any():
+            raise SemlocInputError(
+                f"{table.source}: modality 'segmentation' needs label_path for every row "
+                "or a mask_dir of predicted masks"
+            )
+        self.table = table
+        self.transform = transform
+        self.modality = modality
+        self.mask_dir = Path(mask_dir) if mask_dir is not None else None
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    def read(self, index: int) -> np.ndarray:
+        """The (H, W, 3) uint8 network input of row ``index`` before the transform."""
+        row = self.table.df.iloc[index]
+        if self.modality == "rgb":
+            return load_rgb(self.table.resolve(row["path"]))
+        if self.mask_dir is not None:
+            return colorize(load_label(mask_path(self.mask_dir, row["path"])))
+        return colorize(load_label(self.table.resolve(row["label_path"])))
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor | int]:
+        return {"image": self.transform(image=self.read(index))["image"], "index": index}

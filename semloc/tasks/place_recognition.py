@@ -1,0 +1,237 @@
+"""PlaceRecognitionModule: NetVLAD trained with the triplet ranking loss (thesis Section 3.4).
+
+One class for LD-VL (RGB input) and SD-VL (colour-coded segmentation input): the
+datamodule's ``modality`` decides what the network sees. Training follows the
+thesis: each step takes ``batch_size`` training queries, pairs each with its
+nearest-GPS positive (Eq. 3.2) and its 10 hardest negatives beyond the TNS (Eq. 3.5)
+drawn from a descriptor cache of the training split that is recomputed every
+``cache_refresh`` queries, and minimises Eq. 3.4. Mining runs here, in the main
+process, with no gradients and in eval mode; its state is saved in checkpoints.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+
+from semloc.errors import SemlocInputError
+from semloc.io import write_with_atomic
+from semloc.losses import triplet_ranking_loss
+from semloc.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
+from semloc.models import (
+    NetVLAD,
+    PlaceRecognitionNet,
+    build_backbone,
+    kmeans_centroids,
+    sample_local_features,
+)
+from semloc.tasks.retrieval_task import RetrievalTask
+
+MINER_KEY = "semloc_miner"
+
+
+class PlaceRecognitionModule(RetrievalTask):
+    """Backbone + NetVLAD (+ optional PCA later) trained for localization.
+
+    Args:
+        backbone: ``alexnet`` (conv5, 16K-d with K=64), ``vgg16`` (conv5_3, 32K-d),
+            ``resnet18``, ``mobilenet_v2``, ``efficientnet_lite0``.
+        pretrained: ``imagenet`` (local weight files only), a state-dict path, or None.
+        trainable_from: freeze the layers before this one (thesis: conv2 / conv5_1).
+        num_clusters: NetVLAD K (64).
+        margin: m of Eq. 3.4 (0.1).
+        lr, momentum, weight_decay: SGD (thesis: 1e-4, 0.9, 1e-3).
+        tns_m: negatives are farther than this (25 m RobotCar, 70 m Malaga).
+        positive_mode: ``gps_nearest`` (Eq. 3.2) or ``descriptor_nearest`` (NetVLAD).
+        positive_radius_m: a positive lies within this radius of the query.
+        n_negatives: hard negatives per tuple (10).
+        cache_refresh: recompute the descriptor cache every this many queries (1000).
+        candidate_pool: mine among this many random negatives (+ previous) per query.
+        centroids_cache: file where k-means centroids are cached between runs.
+        centroid_images, centroid_features_per_image: k-means sample (500 × 100).
+        allow_uninitialised: train from random centroids (normally refused).
+        seed: seeds feature sampling, k-means and the miner.
+    """
+
+    def __init__(
+        self,
+        backbone: str = "alexnet",
+        pretrained: str | None = "imagenet",
+        trainable_from: str | None = None,
+        num_clusters: int = 64,
+        margin: float = 0.1,
+        lr: float = 1e-4,
+        momentum: float = 0.9,
+        weight_decay: float = 1e-3,
+        tns_m: float = 25.0,
+        positive_mode: PositiveMode = "gps_nearest",
+        positive_radius_m: float = 10.0,
+        n_negatives: int = 10,
+        cache_refresh: int = 1000,
+        candidate_pool: int | None = None,
+        centroids_cache: str | None = None,
+        centroid_images: int = 500,
+        centroid_features_per_image: int = 100,
+        allow_uninitialised: bool = False,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        features = build_backbone(backbone, pretrained, trainable_from)
+        self.net = PlaceRecognitionNet(features, NetVLAD(num_clusters, dim=features.out_channels))
+        self.miner: HardNegativeMiner | None = None
+        self._pending_miner_state: dict | None = None
+
+    # ---------------------------------------------------------------- set-up
+    def setup(self, stage: str) -> None:
+        if stage != "fit":
+            return
+        hp = self.hparams
+        database, queries = self.trainer.datamodule.split("train")
+        self.miner = HardNegativeMiner(
+            database.latlon(),
+            queries.latlon(),
+            tns_m=hp.tns_m,
+            positive_mode=hp.positive_mode,
+            positive_radius_m=hp.positive_radius_m,
+            n_negatives=hp.n_negatives,
+            candidate_pool=hp.candidate_pool,
+            seed=hp.seed,
+        )
+        if not len(self.miner.usable_queries):
+            raise SemlocInputError(
+                f"{queries.source}: no training query has a database image within "
+                f"{hp.positive_radius_m:g} m and one beyond {hp.tns_m:g} m"
+            )
+        if self._pending_miner_state is not None:
+            self.miner.load_state_dict(self._pending_miner_state)
+            self._pending_miner_state = None
+        dm = self.trainer.datamodule
+        self._train_data = (dm.dataset(queries, train=True), dm.dataset(database, train=True))
+
+    def on_fit_start(self) -> None:
+        """Cluster centroids (after any checkpoint restore), then refuse random ones."""
+        if not bool(self.net.netvlad.initialised) and not self.hparams.allow_uninitialised:
+            self.initialise_centroids()
+        self.net.check_initialised(self.hparams.allow_uninitialised)
+        self.print(
+            f"training queries: {len(self.miner.usable_queries)} usable, "
+            f"{self.miner.n_dropped} dropped (no positive within "
+            f"{self.hparams.positive_radius_m:g} m)"
+        )
+        for logger in self.loggers:
+            logger.log_metrics({"train/dropped_queries": float(self.miner.n_dropped)}, step=0)
+
+    def _centroid_key(self) -> dict:
+        hp, dm = self.hparams, self.trainer.datamodule
+        return {
+            "backbone": hp.backbone,
+            "pretrained": str(hp.pretrained),
+            "num_clusters": hp.num_clusters,
+            "modality": dm.hparams.modality,
+            "data": str(dm.root),
+            "image_size": list(dm.hparams.image_size),
+            "seed": hp.seed,
+        }
+
+    def initialise_centroids(self) -> None:
+        """k-means on local features of training database images, cached on disk."""
+        hp = self.hparams
+        cache = Path(hp.centroids_cache) if hp.centroids_cache else None
+        key = self._centroid_key()
+        if cache is not None and cache.is_file():
+            saved = torch.load(cache, weights_only=True)
+            if saved.get("key") == key:
+                self.net.netvlad.initialise(saved["centroids"], alpha=float(saved["alpha"]))
+                self.print(f"NetVLAD centroids loaded from {cache}")
+                return
+        database, _ = self.trainer.datamodule.split("train")
+        features = sample_local_features(
+            self.net.backbone,
+            self.trainer.datamodule.loader(database),
+            per_image=hp.centroid_features_per_image,
+            max_images=hp.centroid_images,
+            seed=hp.seed,
+        )
+        centroids = kmeans_centroids(features, hp.num_clusters, seed=hp.seed)
+        self.net.netvlad.initialise(centroids, features)
+        if cache is not None:
+            state = {"key": key, "centroids": centroids, "alpha": float(self.net.netvlad.alpha)}
+            write_with_atomic(cache, lambda p: torch.save(state, p))
+
+    # -------------------------------------------------------------- training
+    def embed(self, batch: dict) -> torch.Tensor:
+        return self.net(batch["image"])
+
+    def refresh_cache(self) -> None:
+        """Recompute the descriptors of the training database and queries (no_grad, eval)."""
+        dm = self.trainer.datamodule
+        database, queries = dm.split("train")
+        start = time.perf_counter()
+        db = compute_descriptors(self.net, dm.loader(database))
+        q = compute_descriptors(self.net, dm.loader(queries))
+        self.miner.refresh(db, q)
+        # seconds spent refreshing in each epoch (summed), as the thesis's cost of caching
+        self.log(
+            "train/cache_refresh_s",
+            time.perf_counter() - start,
+            on_step=False,
+            on_epoch=True,
+            reduce_fx="sum",
+        )
+
+    def _tuple_images(self, tuples: list[MinedTuple]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Images of [queries; positives; negatives (B×N, padded)] and the (B, N) mask."""
+        q_data, db_data = self._train_data
+        n = max(len(t.negatives) for t in tuples)
+        mask = torch.zeros(len(tuples), n, dtype=torch.bool)
+        negatives = []
+        for i, t in enumerate(tuples):
+            mask[i, : len(t.negatives)] = True
+            padded = list(t.negatives) + [t.negatives[0]] * (n - len(t.negatives))
+            negatives += padded
+        rows = [q_data[t.query] for t in tuples] + [db_data[t.positive] for t in tuples]
+        rows += [db_data[int(j)] for j in negatives]
+        return torch.stack([r["image"] for r in rows]).to(self.device), mask.to(self.device)
+
+    def training_step(self, batch: torch.Tensor, batch_idx: int) -> torch.Tensor | None:
+        if self.miner.needs_refresh(cache_refresh=self.hparams.cache_refresh):
+            self.refresh_cache()
+        usable = set(self.miner.usable_queries.tolist())
+        picked = [int(q) for q in batch if int(q) in usable]
+        if not picked:
+            return None
+        tuples = self.miner.mine(picked)
+        images, mask = self._tuple_images(tuples)
+        desc = self.net(images)
+        b = len(tuples)
+        loss = triplet_ranking_loss(
+            desc[:b],
+            desc[b : 2 * b],
+            desc[2 * b :].view(b, mask.shape[1], -1),
+            self.hparams.margin,
+            mask,
+        )
+        self.log("train/loss", loss, prog_bar=True, batch_size=b)
+        return loss
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        hp = self.hparams
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.SGD(params, lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay)
+
+    # ---------------------------------------------------------- checkpoints
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        if self.miner is not None:
+            checkpoint[MINER_KEY] = self.miner.state_dict()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        state = checkpoint.get(MINER_KEY)
+        if state is None:
+            return
+        if self.miner is not None:
+            self.miner.load_state_dict(state)
+        else:
+            self._pending_miner_state = state

@@ -1,0 +1,84 @@
+"""NetVLAD training through `semloc fit`: TensorBoard metrics, recall@5 checkpoints, resume."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from semloc.cli import main
+from semloc.data.synthtown import generate
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "netvlad" / "synthtown_rgb.yaml"
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny-fit")
+    generate("tiny", out, seed=0)
+    return out
+
+
+def _fit(data: Path, runs: Path, epochs: int, *extra: str) -> int:
+    # tiny's route is ~150 m: shrink the guard gap and TNS so each split holds tuples
+    return main(
+        [
+            "fit",
+            "--config",
+            str(CONFIG),
+            f"--data.root={data}",
+            "--data.generate=null",
+            "--data.resplit=true",
+            "--data.split_gap_m=10",
+            "--data.image_size=[72,96]",
+            "--model.init_args.backbone=alexnet",
+            "--model.init_args.pretrained=null",
+            "--model.init_args.trainable_from=conv2",
+            "--model.init_args.tns_m=10",
+            "--model.init_args.positive_radius_m=5",
+            "--model.init_args.num_clusters=16",
+            f"--model.init_args.centroids_cache={runs / 'centroids.pt'}",
+            f"--trainer.max_epochs={epochs}",
+            f"--trainer.default_root_dir={runs}",
+            f"--trainer.logger.init_args.save_dir={runs}",
+            "--trainer.logger.init_args.version=0",
+            "--trainer.enable_progress_bar=false",
+            "--trainer.log_every_n_steps=2",
+            *extra,
+        ]
+    )
+
+
+def _scalars(run_dir: Path) -> dict[str, list[float]]:
+    acc = EventAccumulator(str(run_dir)).Reload()
+    return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
+    runs = tmp_path / "runs"
+    assert _fit(tiny, runs, 2) == 0
+    run_dir = runs / "synthtown_rgb" / "version_0"
+    scalars = _scalars(run_dir)
+    assert len(scalars["val/recall@5"]) == 2  # one value per epoch
+    assert all(0.0 <= r <= 1.0 for r in scalars["val/recall@5"])
+    assert {"val/recall@1", "val/recall@10", "val/top1_recall@25m", "train/loss"} <= set(scalars)
+    assert "train/cache_refresh_s" in scalars and "val/recall@5/night" in scalars
+    assert (runs / "centroids.pt").is_file()
+
+    ckpts = run_dir / "checkpoints"
+    best = [p for p in ckpts.glob("best-*.ckpt")]
+    assert len(best) == 1
+    best_epoch = int(best[0].stem.split("=")[1])
+    assert scalars["val/recall@5"][best_epoch] == max(scalars["val/recall@5"])
+    state = torch.load(ckpts / "last.ckpt", weights_only=False)
+    assert state["epoch"] == 1
+    miner = state["semloc_miner"]
+    assert miner["n_refreshes"] >= 1
+    assert bool(state["state_dict"]["net.netvlad.initialised"])
+
+    # resume: the epoch count continues and the mining state is the saved one
+    assert _fit(tiny, runs, 3, f"--ckpt_path={ckpts / 'last.ckpt'}") == 0
+    resumed = torch.load(ckpts / "last.ckpt", weights_only=False)
+    assert resumed["epoch"] == 2
+    assert resumed["semloc_miner"]["n_refreshes"] >= miner["n_refreshes"]
+    assert len(_scalars(run_dir)["val/recall@5"]) == 3
