@@ -25,6 +25,7 @@ trainer:
         filename: last
         enable_version_counter: false
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.place_recognition.PlaceRecognitionModule
   init_args:

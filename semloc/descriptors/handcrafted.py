@@ -14,21 +14,9 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from semloc.data.palette import CAMVID_CLASSES
 from semloc.errors import SemlocInputError
 
-CAMVID_CLASSES = (
-    "Sky",
-    "Building",
-    "Pole",
-    "Road",
-    "Pavement",
-    "Tree",
-    "SignSymbol",
-    "Fence",
-    "Car",
-    "Pedestrian",
-    "Bicyclist",
-)
 # The thesis uses 7 and 11 classes without naming the 7 (Fig. 3.10). Our reading of
 # "large area and stationary objects" (Section 3.2): drop the dynamic and tiny classes.
 CLASS_SUBSETS = {

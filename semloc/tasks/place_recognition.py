@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from semloc.data.datamodule import GeoDataModule
 from semloc.errors import SemlocInputError
 from semloc.io import write_with_atomic
 from semloc.losses import triplet_ranking_loss
@@ -114,7 +115,7 @@ class PlaceRecognitionModule(RetrievalTask):
     def on_fit_start(self) -> None:
         """Cluster centroids (after any checkpoint restore), then refuse random ones."""
         if not bool(self.net.netvlad.initialised) and not self.hparams.allow_uninitialised:
-            self.initialise_centroids()
+            self.initialise_centroids(self.trainer.datamodule)
         self.net.check_initialised(self.hparams.allow_uninitialised)
         self.print(
             f"training queries: {len(self.miner.usable_queries)} usable, "
@@ -124,8 +125,8 @@ class PlaceRecognitionModule(RetrievalTask):
         for logger in self.loggers:
             logger.log_metrics({"train/dropped_queries": float(self.miner.n_dropped)}, step=0)
 
-    def _centroid_key(self) -> dict:
-        hp, dm = self.hparams, self.trainer.datamodule
+    def _centroid_key(self, dm: GeoDataModule) -> dict:
+        hp = self.hparams
         return {
             "backbone": hp.backbone,
             "pretrained": str(hp.pretrained),
@@ -136,21 +137,21 @@ class PlaceRecognitionModule(RetrievalTask):
             "seed": hp.seed,
         }
 
-    def initialise_centroids(self) -> None:
-        """k-means on local features of training database images, cached on disk."""
+    def initialise_centroids(self, dm: GeoDataModule) -> None:
+        """k-means on local features of ``dm``'s training database images, cached on disk."""
         hp = self.hparams
         cache = Path(hp.centroids_cache) if hp.centroids_cache else None
-        key = self._centroid_key()
+        key = self._centroid_key(dm)
         if cache is not None and cache.is_file():
             saved = torch.load(cache, weights_only=True)
             if saved.get("key") == key:
                 self.net.netvlad.initialise(saved["centroids"], alpha=float(saved["alpha"]))
                 self.print(f"NetVLAD centroids loaded from {cache}")
                 return
-        database, _ = self.trainer.datamodule.split("train")
+        database, _ = dm.split("train")
         features = sample_local_features(
             self.net.backbone,
-            self.trainer.datamodule.loader(database),
+            dm.loader(database),
             per_image=hp.centroid_features_per_image,
             max_images=hp.centroid_images,
             seed=hp.seed,
@@ -215,6 +216,7 @@ class PlaceRecognitionModule(RetrievalTask):
             mask,
         )
         self.log("train/loss", loss, prog_bar=True, batch_size=b)
+        self.log("train/tuples", float(b), on_step=False, on_epoch=True, reduce_fx="sum")
         return loss
 
     def configure_optimizers(self) -> torch.optim.Optimizer:

@@ -1,0 +1,198 @@
+"""The ``semloc`` command line.
+
+Every command validates its inputs before doing work. A user error
+(:class:`SemlocInputError`, a bad argument) prints one line to stderr and exits
+with code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from semloc.errors import SemlocInputError
+
+USER_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
+        raise SemlocInputError(f"{self.prog}: {message}")
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--size expects WxH, e.g. 160x120, got {text!r}"
+        ) from None
+    if not (16 <= w <= 1920 and 16 <= h <= 1080):
+        raise argparse.ArgumentTypeError(f"--size {text}: sides must be in 16..1920 x 16..1080")
+    return w, h
+
+
+def ensure_writable_dir(path: Path) -> Path:
+    """Create ``path`` if needed and prove it is writable, or raise a one-line error."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".semloc-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise SemlocInputError(
+            f"{path}: output directory not writable ({exc.strerror or exc})"
+        ) from None
+    return path
+
+
+def _cmd_data_synthtown(args: argparse.Namespace) -> None:
+    from semloc.data.synthtown import generate
+
+    out = ensure_writable_dir(Path(args.out))
+    table = generate(args.preset, out, seed=args.seed, size=args.size)
+    print(f"SynthTown {args.preset!r} (seed {args.seed}): {len(table)} images in {out}")
+
+
+def _cmd_data_info(args: argparse.Namespace) -> None:
+    from semloc.data.readers import read_dataset
+
+    table = read_dataset(args.path, format=args.format)
+    info = {
+        "source": table.source,
+        "images": len(table),
+        "has_positions": table.has_positions,
+        "traversals": table.counts(),
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    view = Table(title=f"{table.source}: {len(table)} images")
+    for col in ("traversal", "database", "query", "splits (split/role: n)"):
+        view.add_column(col)
+    for trav, c in info["traversals"].items():
+        splits = ", ".join(f"{k}: {v}" for k, v in c.get("splits", {}).items())
+        view.add_row(trav, str(c.get("database", "")), str(c.get("query", "")), splits)
+    Console().print(view)
+
+
+def _cmd_data_split(args: argparse.Namespace) -> None:
+    from semloc.data.splits import assign_geographic_splits, split_summary
+    from semloc.data.table import GeoImageTable
+
+    table = GeoImageTable.load(args.path)
+    table = assign_geographic_splits(table, gap_m=args.gap, variant=args.variant)
+    table.save(Path(table.source))
+    print(json.dumps(split_summary(table)))
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> None:
+    from semloc.pipeline import evaluate_and_report
+
+    out = ensure_writable_dir(Path(args.out))
+    report = evaluate_and_report(Path(args.data), args.methods, out, split=args.split)
+    print(f"report: {report}")
+
+
+def _cmd_demo(args: argparse.Namespace) -> None:
+    from semloc.pipeline import run_demo
+
+    out = ensure_writable_dir(Path(args.out))
+    report = run_demo(out, preset=args.preset, seed=args.seed)
+    print(f"report: {report}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every ``semloc`` subcommand."""
+    from semloc.data.synthtown import PRESETS
+    from semloc.descriptors.baselines import BASELINES
+
+    parser = _Parser(
+        prog="semloc",
+        description=__doc__.splitlines()[0],
+        epilog="training: semloc fit|validate|test|predict --config CONFIG.yaml (LightningCLI)",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    data = sub.add_parser("data", help="generate and inspect datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True, parser_class=_Parser)
+    p = dsub.add_parser("synthtown", help="generate the SynthTown procedural dataset")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=_size, default=None, help="image size WxH (default: preset)")
+    p.set_defaults(func=_cmd_data_synthtown)
+    p = dsub.add_parser("info", help="counts per traversal / role / split of a dataset")
+    p.add_argument("path", help="dataset folder or manifest.csv")
+    p.add_argument("--format", default=None, help="reader name (default: detect)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_data_info)
+    p = dsub.add_parser("split", help="(re)assign geographic train/val/test splits in place")
+    p.add_argument("path", help="folder with manifest.csv")
+    p.add_argument("--gap", type=float, default=25.0, help="guard gap in metres (>= TNS)")
+    p.add_argument("--variant", type=int, default=0)
+    p.set_defaults(func=_cmd_data_split)
+
+    p = sub.add_parser("evaluate", help="evaluate baseline methods and write a report")
+    p.add_argument("--data", required=True, help="folder with manifest.csv")
+    p.add_argument("--methods", nargs="+", choices=sorted(BASELINES), default=sorted(BASELINES))
+    p.add_argument("--split", choices=["train", "val", "test"], default=None)
+    p.add_argument("--out", required=True, help="report folder")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("demo", help="end-to-end job on SynthTown: generate, evaluate, report")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
+
+
+def run_lightning_cli(argv: Sequence[str] | None) -> None:
+    """``semloc fit|validate|test|predict --config ...``: Lightning's own CLI over any semloc
+    task (``model.class_path``) and the shared :class:`GeoDataModule`. ``argv`` None
+    reads the command line."""
+    import lightning as L
+    from lightning.pytorch.cli import LightningCLI
+
+    from semloc.data.datamodule import GeoDataModule
+
+    LightningCLI(
+        L.LightningModule,
+        GeoDataModule,
+        subclass_mode_model=True,
+        auto_configure_optimizers=False,
+        save_config_kwargs={"overwrite": True},
+        args=None if argv is None else list(argv),
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``semloc`` console script; returns the exit code."""
+    words = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if words and words[0] in LIGHTNING_COMMANDS:
+            run_lightning_cli(None if argv is None else words)
+            return 0
+        args = build_parser().parse_args(argv)
+        args.func(args)
+    except SemlocInputError as exc:
+        print(f"semloc: error: {exc}", file=sys.stderr)
+        return USER_ERROR
+    except KeyboardInterrupt:
+        print("semloc: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,45 @@
+"""Evaluate retrieval methods on a GeoImageTable: describe, search, score per condition.
+
+The database is every ``database`` row (optionally of one split); queries are every
+``query`` row of the same split. Results are the dictionaries of
+:func:`semloc.metrics.evaluate`, keyed by method name, ready for the report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from semloc.data.table import GeoImageTable
+from semloc.descriptors.baselines import describe_table
+from semloc.metrics import evaluate
+from semloc.retrieval import exact_search
+
+MAX_N = 20  # Recall@N is reported for N = 1..20 (thesis Section 4.1)
+
+
+def database_and_queries(
+    table: GeoImageTable, split: str | None = None
+) -> tuple[GeoImageTable, GeoImageTable]:
+    """The database and query tables of ``split`` (all rows with a split when None)."""
+    return table.select(role="database", split=split), table.select(role="query", split=split)
+
+
+def evaluate_methods(
+    table: GeoImageTable,
+    methods: Sequence[str],
+    split: str | None = None,
+    radius_m: float = 25.0,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """Recall@N / Top-1 recall@D of each baseline method, overall and per query condition."""
+    database, queries = database_and_queries(table, split)
+    k = min(MAX_N, len(database))
+    results = {}
+    for method in methods:
+        db_desc = describe_table(database, method, progress=progress)
+        q_desc = describe_table(queries, method, progress=progress)
+        found = exact_search(q_desc, db_desc, k=k)
+        results[method] = evaluate(
+            found.indices, queries, database, radius_m=radius_m, ns=range(1, k + 1)
+        )
+    return results

@@ -1,0 +1,115 @@
+"""The `semloc` command line: stable interfaces and one-line user errors (exit code 2)."""
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from semloc.cli import main
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny")
+    assert main(["data", "synthtown", "--preset", "tiny", "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
+def _tree_hashes(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and p.suffix in (".png", ".csv")
+    }
+
+
+def _one_line_error(capsys, argv, *needles) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("semloc: error:")
+    for needle in needles:
+        assert needle in err
+    return err
+
+
+def test_synthtown_is_byte_identical_across_runs(tiny, tmp_path):
+    again = tmp_path / "again"
+    assert main(["data", "synthtown", "--preset", "tiny", "--out", str(again), "--seed", "0"]) == 0
+    first, second = _tree_hashes(tiny), _tree_hashes(again)
+    assert len(first) > 20 and "manifest.csv" in first
+    assert first == second
+
+
+def test_data_info_json_counts(tiny, capsys):
+    assert main(["data", "info", str(tiny), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    trav = info["traversals"]
+    assert trav["overcast-reference"]["database"] > 0
+    assert {"night", "snow", "streetview"} <= set(trav)
+    assert all("query" in c for name, c in trav.items() if name != "overcast-reference")
+    total = sum(c.get("database", 0) + c.get("query", 0) for c in trav.values())
+    assert total == info["images"]
+    splits = trav["overcast-reference"]["splits"]
+    assert {"train/database", "val/database", "test/database"} <= set(splits)
+
+
+def test_nonexistent_folder_exits_2_without_traceback():
+    proc = subprocess.run(
+        [sys.executable, "-m", "semloc", "data", "info", "/nonexistent"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
+    assert "/nonexistent" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_unknown_preset(capsys, tmp_path):
+    _one_line_error(
+        capsys, ["data", "synthtown", "--preset", "huge", "--out", str(tmp_path)], "huge", "tiny"
+    )
+
+
+def test_output_directory_not_writable(capsys, tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    _one_line_error(
+        capsys,
+        ["data", "synthtown", "--preset", "tiny", "--out", str(blocker / "sub")],
+        str(blocker / "sub"),
+        "not writable",
+    )
+
+
+def test_manifest_with_nan_coordinates(capsys, tmp_path):
+    (tmp_path / "manifest.csv").write_text(
+        "path,traversal,role,lat,lon\na.png,ref,database,36.7,-4.4\nb.png,ref,query,nan,-4.4\n"
+    )
+    _one_line_error(capsys, ["data", "info", str(tmp_path)], "manifest.csv", "NaN", "rows 1")
+
+
+def test_corrupt_image_is_named(capsys, tiny, tmp_path):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny, data)
+    victim = sorted((data / "night" / "rgb").glob("*.png"))[0]
+    victim.write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    _one_line_error(
+        capsys,
+        ["evaluate", "--data", str(data), "--methods", "thumbnail", "--out", str(tmp_path / "r")],
+        str(victim),
+        "corrupt",
+    )
+
+
+def test_bad_size_argument(capsys, tmp_path):
+    _one_line_error(
+        capsys,
+        ["data", "synthtown", "--preset", "tiny", "--out", str(tmp_path), "--size", "big"],
+        "WxH",
+    )
