@@ -100,6 +100,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     print(f"report: {report}")
 
 
+def _cmd_extract(args: argparse.Namespace) -> None:
+    from semloc.extract import extract_store
+
+    out = ensure_writable_dir(Path(args.out))
+    stores = extract_store(
+        args.ckpt,
+        args.data,
+        out,
+        traversal=args.traversal,
+        split=args.split,
+        role=args.role,
+        batch_size=args.batch_size,
+    )
+    for store in stores:
+        print(store)
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_demo
 
@@ -145,6 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("extract", help="descriptor stores of a trained model, one per traversal")
+    p.add_argument("--ckpt", required=True, help="checkpoint of a PlaceRecognitionModule")
+    p.add_argument("--data", required=True, help="dataset folder (any reader)")
+    p.add_argument("--out", required=True, help="folder of the stores")
+    p.add_argument("--traversal", default=None)
+    p.add_argument("--split", choices=["train", "val", "test"], default=None)
+    p.add_argument("--role", choices=["database", "query"], default=None)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.set_defaults(func=_cmd_extract)
 
     p = sub.add_parser("demo", help="end-to-end job on SynthTown: generate, evaluate, report")
     p.add_argument("--out", default="runs/demo")

@@ -8,6 +8,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from semloc.cli import main
 from semloc.data.synthtown import generate
+from semloc.descriptors.store import DescriptorStore
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "netvlad" / "synthtown_rgb.yaml"
 
@@ -19,11 +20,11 @@ def tiny(tmp_path_factory) -> Path:
     return out
 
 
-def _fit(data: Path, runs: Path, epochs: int, *extra: str) -> int:
+def _fit(data: Path, runs: Path, epochs: int, *extra: str, command: str = "fit") -> int:
     # tiny's route is ~150 m: shrink the guard gap and TNS so each split holds tuples
     return main(
         [
-            "fit",
+            command,
             "--config",
             str(CONFIG),
             f"--data.root={data}",
@@ -82,3 +83,19 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     assert resumed["epoch"] == 2
     assert resumed["semloc_miner"]["n_refreshes"] >= miner["n_refreshes"]
     assert len(_scalars(run_dir)["val/recall@5"]) == 3
+
+    # `semloc test` scores the test split with the best checkpoint
+    assert _fit(tiny, runs, 3, f"--ckpt_path={best[0]}", command="test") == 0
+    test_scalars = _scalars(run_dir)
+    assert 0.0 <= test_scalars["test/recall@5"][-1] <= 1.0
+    assert "test/top1_recall@25m" in test_scalars
+
+    # `semloc extract` writes one descriptor store per traversal of the test queries
+    stores = tmp_path / "stores"
+    code = main(
+        ["extract", "--ckpt", str(best[0]), "--data", str(tiny), "--out", str(stores)]
+        + ["--split", "test", "--role", "query"]
+    )
+    assert code == 0
+    night = DescriptorStore.open(stores / "night", verify=True)
+    assert night.dim == 16 * 256 and len(night) == len(night.paths) > 0

@@ -1,0 +1,207 @@
+"""Descriptor extraction: a trained PlaceRecognitionModule over a dataset, one store per traversal.
+
+The images are built exactly as in training: modality (RGB or colour-coded
+segmentation), image size and mask folder come from the datamodule
+hyper-parameters that Lightning saves in the checkpoint
+(``datamodule_hyper_parameters``), and the images go through the same
+:class:`~semloc.data.datamodule.GeoDataModule` dataset code. Rows are embedded
+batch by batch and streamed into a resumable
+:class:`~semloc.descriptors.store.DescriptorStoreWriter`, so RAM stays bounded and
+an interrupted run continues where it stopped; a store that is already complete
+for the same checkpoint and rows is kept as it is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from torch.utils.data import DataLoader, Subset
+
+from semloc.data.datamodule import GeoDataModule
+from semloc.data.readers import read_dataset
+from semloc.data.table import GeoImageTable
+from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
+from semloc.errors import SemlocInputError, require_file
+from semloc.models._inference import evaluation_mode
+from semloc.tasks.place_recognition import PlaceRecognitionModule
+
+DATAMODULE_KEY = "datamodule_hyper_parameters"
+# datamodule settings that do not shape the images or the split, or that extraction sets itself
+_IGNORED_DATAMODULE_KEYS = {"root", "generate", "generate_seed", "query_traversals"}
+
+
+def _sha256(path: Path) -> str:
+    with path.open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _datamodule_settings(checkpoint: Path, image_size: tuple[int, int] | None) -> dict[str, Any]:
+    """The checkpoint's GeoDataModule arguments that decide the images and the split.
+
+    A checkpoint saved without a datamodule gets GeoDataModule's defaults (RGB, its
+    image size), with a warning. Every traversal stays available (``query_traversals``
+    is dropped): extra queries can only widen the split's guard gap, never move a
+    row into another split.
+    """
+    try:
+        saved = torch.load(checkpoint, map_location="cpu", mmap=True, weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError) as exc:
+        raise SemlocInputError(f"{checkpoint}: not a readable checkpoint ({exc})") from None
+    hparams = saved.get(DATAMODULE_KEY)
+    if hparams is None:
+        Console(stderr=True).print(
+            f"[yellow]{checkpoint}: no {DATAMODULE_KEY}; using GeoDataModule defaults "
+            "(rgb images)[/yellow]"
+        )
+        hparams = {}
+    accepted = set(inspect.signature(GeoDataModule).parameters) - _IGNORED_DATAMODULE_KEYS
+    settings = {k: v for k, v in dict(hparams).items() if k in accepted}
+    if image_size is not None:
+        settings["image_size"] = tuple(image_size)
+    return settings
+
+
+def _load_module(checkpoint: Path) -> PlaceRecognitionModule:
+    """The trained module on CPU, refusing random NetVLAD centroids unless trained with them."""
+    module = PlaceRecognitionModule.load_from_checkpoint(checkpoint, map_location="cpu")
+    module.net.check_initialised(module.hparams.allow_uninitialised)
+    return module
+
+
+def _model_id(checkpoint: Path, module: PlaceRecognitionModule, datamodule: GeoDataModule) -> str:
+    """Checkpoint stem + what shapes the descriptor: backbone, K, modality, input size."""
+    hp, dm = module.hparams, datamodule.hparams
+    height, width = dm.image_size
+    projection = f",pca{module.net.descriptor_dim}" if module.net.projection is not None else ""
+    return (
+        f"{checkpoint.stem}[{hp.backbone},netvlad{hp.num_clusters}{projection},"
+        f"{dm.modality},{height}x{width}]"
+    )
+
+
+def _select_rows(
+    datamodule: GeoDataModule,
+    traversal: str | None,
+    split: str | None,
+    role: str | None,
+) -> list[GeoImageTable]:
+    """One table per selected traversal, rows in table order.
+
+    The geographic split is assigned (as in training) only when ``split`` is asked
+    for, so that extraction without a split works on any dataset.
+    """
+    if split is None:
+        table = read_dataset(datamodule.root, format=datamodule.hparams.format)
+    else:
+        table = datamodule.load_table()
+    table = table.select(role=role, split=split)
+    names = [traversal] if traversal is not None else table.traversals
+    return [table.select(traversal=name) for name in names]
+
+
+def _embed_into(
+    module: PlaceRecognitionModule,
+    loader: DataLoader,
+    writer: DescriptorStoreWriter,
+    progress: Progress,
+    task: int,
+) -> None:
+    """Embed every batch of ``loader`` and append the descriptors to ``writer``."""
+    with evaluation_mode(module) as device:
+        for batch in loader:
+            images = batch["image"].to(device)
+            descriptors = module.embed({"image": images}).float().cpu().numpy()
+            writer.write(descriptors)
+            progress.advance(task, len(descriptors))
+
+
+def _is_current(path: Path, dim: int, meta: dict[str, Any]) -> bool:
+    """True when a complete, readable store of exactly these rows and this model exists."""
+    try:
+        return DescriptorStore.open(path).matches(dim, meta)
+    except SemlocInputError:
+        return False
+
+
+def _extract_one(
+    module: PlaceRecognitionModule,
+    datamodule: GeoDataModule,
+    table: GeoImageTable,
+    out: Path,
+    meta: dict[str, Any],
+    progress: Progress,
+) -> Path:
+    """Write (or resume, or keep when already complete) the store of one traversal."""
+    name = str(table.df["traversal"].iloc[0])
+    npy_path, _ = store_files(out / name)
+    dim = module.net.descriptor_dim
+    meta = {**meta, "traversal": name, "paths": table.df["path"].tolist()}
+    if _is_current(npy_path, dim, meta):
+        return npy_path
+    dataset = datamodule.dataset(table)
+    with DescriptorStoreWriter(out / name, len(table), dim, meta, resume=True) as writer:
+        task = progress.add_task(name, total=len(table), completed=writer.rows_done)
+        remaining = Subset(dataset, range(writer.rows_done, len(table)))
+        loader = DataLoader(
+            remaining,
+            batch_size=datamodule.hparams.eval_batch_size,
+            shuffle=False,
+            num_workers=datamodule.hparams.num_workers,
+        )
+        _embed_into(module, loader, writer, progress, task)
+    return npy_path
+
+
+def extract_store(
+    checkpoint: str | Path,
+    data: str | Path,
+    out: str | Path,
+    traversal: str | None = None,
+    split: str | None = None,
+    role: str | None = None,
+    batch_size: int = 32,
+    image_size: tuple[int, int] | None = None,
+    progress: bool = True,
+) -> list[Path]:
+    """Embed the selected images of ``data`` with ``checkpoint``; one store per traversal.
+
+    Args:
+        checkpoint: a Lightning checkpoint of a :class:`PlaceRecognitionModule`.
+        data: a dataset folder (or manifest) readable by :func:`read_dataset`.
+        out: folder of the stores ``<out>/<traversal>.npy`` + ``.json``.
+        traversal, split, role: keep only these rows (all when None); ``split`` uses
+            the checkpoint's geographic split settings.
+        batch_size: images per forward pass.
+        image_size: network input (height, width); the training size when None.
+        progress: show a progress bar on stderr.
+
+    Returns the ``.npy`` paths, in traversal order. Runs on CUDA when available.
+    """
+    checkpoint, out = Path(checkpoint), Path(out)
+    require_file(checkpoint, "checkpoint")
+    settings = _datamodule_settings(checkpoint, image_size)
+    datamodule = GeoDataModule(root=str(data), **{**settings, "eval_batch_size": batch_size})
+    tables = _select_rows(datamodule, traversal, split, role)
+    module = _load_module(checkpoint)
+    module.to(torch.device("cuda" if torch.cuda.is_available() else "cpu"))
+    meta = {
+        "model_id": _model_id(checkpoint, module, datamodule),
+        "model_hash": _sha256(checkpoint),
+        "modality": datamodule.hparams.modality,
+        "normalisation": "l2",
+    }
+    columns = (
+        TextColumn("{task.description:>20}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), disable=not progress) as bar:
+        return [_extract_one(module, datamodule, t, out, meta, bar) for t in tables]
