@@ -117,6 +117,12 @@ def _cmd_extract(args: argparse.Namespace) -> None:
         print(store)
 
 
+def _cmd_pca(args: argparse.Namespace) -> None:
+    from semloc.projection import add_pca
+
+    print(add_pca(args.ckpt, args.out, args.dim, whiten=not args.no_whiten, data=args.data))
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_demo
 
@@ -172,6 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--role", choices=["database", "query"], default=None)
     p.add_argument("--batch-size", type=int, default=32)
     p.set_defaults(func=_cmd_extract)
+
+    p = sub.add_parser("pca", help="add a PCA(+whitening) projection to a NetVLAD checkpoint")
+    p.add_argument("--ckpt", required=True, help="trained PlaceRecognitionModule checkpoint")
+    p.add_argument("--dim", type=int, required=True, help="output dimension (thesis: 16384)")
+    p.add_argument("--out", required=True, help="new checkpoint with the projection")
+    p.add_argument("--no-whiten", action="store_true", help="plain PCA, no whitening")
+    p.add_argument("--data", default=None, help="dataset (default: the one trained on)")
+    p.set_defaults(func=_cmd_pca)
 
     p = sub.add_parser("demo", help="end-to-end job on SynthTown: generate, evaluate, report")
     p.add_argument("--out", default="runs/demo")

@@ -42,7 +42,7 @@ def _sha256(path: Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def _datamodule_settings(checkpoint: Path, image_size: tuple[int, int] | None) -> dict[str, Any]:
+def datamodule_settings(checkpoint: Path, image_size: tuple[int, int] | None) -> dict[str, Any]:
     """The checkpoint's GeoDataModule arguments that decide the images and the split.
 
     A checkpoint saved without a datamodule gets GeoDataModule's defaults (RGB, its
@@ -186,7 +186,7 @@ def extract_store(
     """
     checkpoint, out = Path(checkpoint), Path(out)
     require_file(checkpoint, "checkpoint")
-    settings = _datamodule_settings(checkpoint, image_size)
+    settings = datamodule_settings(checkpoint, image_size)
     datamodule = GeoDataModule(root=str(data), **{**settings, "eval_batch_size": batch_size})
     tables = _select_rows(datamodule, traversal, split, role)
     module = _load_module(checkpoint)

@@ -9,6 +9,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from semloc.cli import main
 from semloc.data.synthtown import generate
 from semloc.descriptors.store import DescriptorStore
+from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "netvlad" / "synthtown_rgb.yaml"
 
@@ -81,7 +82,10 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     assert _fit(tiny, runs, 3, f"--ckpt_path={ckpts / 'last.ckpt'}") == 0
     resumed = torch.load(ckpts / "last.ckpt", weights_only=False)
     assert resumed["epoch"] == 2
-    assert resumed["semloc_miner"]["n_refreshes"] >= miner["n_refreshes"]
+    # the restored miner keeps counting (a fresh one would restart at one epoch's queries)
+    per_epoch = miner["queries_since_refresh"] // 2
+    assert resumed["semloc_miner"]["queries_since_refresh"] == 3 * per_epoch
+    assert resumed["semloc_miner"]["n_refreshes"] == miner["n_refreshes"]  # cache was restored
     assert len(_scalars(run_dir)["val/recall@5"]) == 3
 
     # `semloc test` scores the test split with the best checkpoint
@@ -99,3 +103,14 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     assert code == 0
     night = DescriptorStore.open(stores / "night", verify=True)
     assert night.dim == 16 * 256 and len(night) == len(night.paths) > 0
+
+    # `semloc pca` adds a whitened projection fitted on training descriptors
+    reduced = tmp_path / "pca.ckpt"
+    assert main(["pca", "--ckpt", str(best[0]), "--dim", "8", "--out", str(reduced)]) == 0
+    module = PlaceRecognitionModule.load_from_checkpoint(reduced, map_location="cpu")
+    assert module.net.descriptor_dim == 8
+    images = torch.rand(3, 3, 72, 96)
+    with torch.no_grad():
+        out = module.net(images)
+    assert out.shape == (3, 8)
+    torch.testing.assert_close(out.norm(dim=1), torch.ones(3))

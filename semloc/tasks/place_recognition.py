@@ -23,8 +23,10 @@ from semloc.losses import triplet_ranking_loss
 from semloc.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
 from semloc.models import (
     NetVLAD,
+    PCAProjection,
     PlaceRecognitionNet,
     build_backbone,
+    fit_pca,
     kmeans_centroids,
     sample_local_features,
 )
@@ -54,6 +56,9 @@ class PlaceRecognitionModule(RetrievalTask):
         centroid_images, centroid_features_per_image: k-means sample (500 × 100).
         allow_uninitialised: train from random centroids (normally refused).
         seed: seeds feature sampling, k-means and the miner.
+        pca_dim: project descriptors to this dimension with PCA fitted on training
+            descriptors (the thesis reduces 32K to 16K); set by ``semloc pca``.
+        pca_whiten: whiten the PCA projection.
     """
 
     def __init__(
@@ -77,11 +82,15 @@ class PlaceRecognitionModule(RetrievalTask):
         centroid_features_per_image: int = 100,
         allow_uninitialised: bool = False,
         seed: int = 0,
+        pca_dim: int | None = None,
+        pca_whiten: bool = True,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         features = build_backbone(backbone, pretrained, trainable_from)
-        self.net = PlaceRecognitionNet(features, NetVLAD(num_clusters, dim=features.out_channels))
+        netvlad = NetVLAD(num_clusters, dim=features.out_channels)
+        projection = PCAProjection(netvlad.output_dim, pca_dim, pca_whiten) if pca_dim else None
+        self.net = PlaceRecognitionNet(features, netvlad, projection)
         self.miner: HardNegativeMiner | None = None
         self._pending_miner_state: dict | None = None
 
@@ -161,6 +170,11 @@ class PlaceRecognitionModule(RetrievalTask):
         if cache is not None:
             state = {"key": key, "centroids": centroids, "alpha": float(self.net.netvlad.alpha)}
             write_with_atomic(cache, lambda p: torch.save(state, p))
+
+    def fit_projection(self, descriptors: torch.Tensor) -> None:
+        """Fit the PCA(+whitening) projection on (N, D) NetVLAD descriptors of training images."""
+        fitted = fit_pca(descriptors, self.hparams.pca_dim, whiten=self.hparams.pca_whiten)
+        self.net.projection.load_state_dict(fitted.state_dict())
 
     # -------------------------------------------------------------- training
     def embed(self, batch: dict) -> torch.Tensor:
