@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from rich.console import Console
 from rich.progress import track
 
 from semloc.data.images import load_label, load_rgb
@@ -44,5 +45,11 @@ def describe_table(table: GeoImageTable, method: str, progress: bool = True) -> 
     fn = BASELINES[method]
     rows = table.df.itertuples(index=False)
     if progress:
-        rows = track(rows, total=len(table), description=f"{method:>18}", transient=True)
+        rows = track(
+            rows,
+            total=len(table),
+            description=f"{method:>18}",
+            transient=True,
+            console=Console(stderr=True),
+        )
     return np.stack([fn(table, row) for row in rows]).astype(np.float32)
