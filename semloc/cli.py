@@ -123,6 +123,81 @@ def _cmd_pca(args: argparse.Namespace) -> None:
     print(add_pca(args.ckpt, args.out, args.dim, whiten=not args.no_whiten, data=args.data))
 
 
+def _cmd_segment_predict(args: argparse.Namespace) -> None:
+    from semloc.weak import predict_masks
+
+    out = ensure_writable_dir(Path(args.out))
+    table = predict_masks(
+        args.ckpt, args.data, out, traversals=args.traversal, batch_size=args.batch_size
+    )
+    print(f"{len(table)} rows, masks in {out}")
+
+
+def _cmd_segment_select(args: argparse.Namespace) -> None:
+    from semloc.weak import select_pseudo_labels
+
+    out = ensure_writable_dir(Path(args.out))
+    training, localization = select_pseudo_labels(
+        args.predicted, out, per_traversal=args.per_traversal, traversals=args.traversal
+    )
+    print(
+        f"{len(training)} pseudo-labelled images in {out}; localization table without them: "
+        f"{out / 'localization'} ({len(localization)} rows)"
+    )
+
+
+def _cmd_segment_adjust_horizon(args: argparse.Namespace) -> None:
+    from semloc.data.readers import read_dataset
+    from semloc.weak import adjust_dataset, table_horizon
+
+    target = args.target_horizon
+    if target is None:
+        target = table_horizon(read_dataset(args.target), max_images=200)
+    out = ensure_writable_dir(Path(args.out))
+    table = adjust_dataset(args.source, target, out, mode=args.mode)
+    print(f"{len(table)} images adjusted to horizon {target:.3f} in {out}")
+
+
+def _cmd_segment_retrain2(args: argparse.Namespace) -> None:
+    from semloc.weak import build_retrain2
+
+    out = ensure_writable_dir(Path(args.out))
+    table = build_retrain2(args.retrain1, args.adjusted, out)
+    print(f"{len(table)} images in the Retrained-2 set {out}")
+
+
+def _add_segment_commands(sub) -> None:
+    """`semloc segment predict|select|adjust-horizon|retrain2` (thesis Section 3.2)."""
+    seg = sub.add_parser("segment", help="weakly supervised segmentation (pseudo-labels)")
+    ssub = seg.add_subparsers(dest="segment_command", required=True, parser_class=_Parser)
+    p = ssub.add_parser("predict", help="label + colour-coded masks and confidence per image")
+    p.add_argument("--ckpt", required=True, help="SegmentationModule checkpoint")
+    p.add_argument("--data", required=True, help="dataset folder (any reader)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--traversal", nargs="+", default=None, help="only these traversals")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.set_defaults(func=_cmd_segment_predict)
+    p = ssub.add_parser("select", help="best pseudo-labelled images per traversal (Retrained-1)")
+    p.add_argument("--predicted", required=True, help="output folder of `segment predict`")
+    p.add_argument("--out", required=True)
+    p.add_argument("--per-traversal", type=int, default=150)
+    p.add_argument("--traversal", nargs="+", default=None, help="only these traversals")
+    p.set_defaults(func=_cmd_segment_select)
+    p = ssub.add_parser("adjust-horizon", help="move labelled source images to a target horizon")
+    p.add_argument("--source", required=True, help="labelled source dataset (e.g. CamVid)")
+    p.add_argument("--out", required=True)
+    target = p.add_mutually_exclusive_group(required=True)
+    target.add_argument("--target-horizon", type=float, help="horizon row / image height")
+    target.add_argument("--target", help="labelled dataset whose horizon is estimated")
+    p.add_argument("--mode", choices=["pad", "crop"], default="pad")
+    p.set_defaults(func=_cmd_segment_adjust_horizon)
+    p = ssub.add_parser("retrain2", help="pseudo-labels + horizon-adjusted source (Retrained-2)")
+    p.add_argument("--retrain1", required=True, help="output folder of `segment select`")
+    p.add_argument("--adjusted", required=True, help="output folder of `adjust-horizon`")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_segment_retrain2)
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_demo
 
@@ -186,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-whiten", action="store_true", help="plain PCA, no whitening")
     p.add_argument("--data", default=None, help="dataset (default: the one trained on)")
     p.set_defaults(func=_cmd_pca)
+
+    _add_segment_commands(sub)
 
     p = sub.add_parser("demo", help="end-to-end job on SynthTown: generate, evaluate, report")
     p.add_argument("--out", default="runs/demo")

@@ -113,3 +113,17 @@ def test_bad_size_argument(capsys, tmp_path):
         ["data", "synthtown", "--preset", "tiny", "--out", str(tmp_path), "--size", "big"],
         "WxH",
     )
+
+
+def test_segment_adjust_horizon_moves_source_city_to_target(tiny, tmp_path, capsys):
+    from semloc.data.table import GeoImageTable
+    from semloc.weak import table_horizon
+
+    out = tmp_path / "adjusted"
+    argv = ["segment", "adjust-horizon", "--source", str(tiny / "source-city")]
+    assert main([*argv, "--target", str(tiny), "--out", str(out)]) == 0
+    target = table_horizon(GeoImageTable.load(tiny))
+    before = table_horizon(GeoImageTable.load(tiny / "source-city"))
+    after = table_horizon(GeoImageTable.load(out))
+    assert abs(before - target) > 0.1  # the source city is pitched differently
+    assert abs(after - target) < 0.03
