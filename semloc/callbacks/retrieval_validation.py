@@ -1,13 +1,17 @@
 """RetrievalValidation: localization recall of any task that can ``embed(batch)``.
 
-The datamodule's validation (and test) loaders are ``[database, queries]``; the task's
-``validation_step`` returns ``embed(batch)`` (an (N, D) tensor). At epoch end this
-callback searches the queries against the database (exact L2), and logs
+The datamodule names the role of each validation (and test) loader
+(``GeoDataModule.loader_roles``); for the ``database`` and ``queries`` loaders the
+task's ``validation_step`` returns ``embed(batch)`` (an (N, D) tensor), and other
+loaders (``labelled`` images of a segmentation fit) are none of this callback's
+business. At epoch end it searches the queries against the database (exact L2), and
+logs
 ``val/recall@1``, ``val/recall@5``, ``val/recall@10``, ``val/top1_recall@25m`` (thesis
 Section 4.1) and, when the split has several query conditions, ``val/recall@5/<cond>``.
 ``ModelCheckpoint(monitor="val/recall@5", mode="max")`` then keeps the best epoch, as
 the thesis picks its best model by Recall@5. It also logs a grid of queries with their
-top matches to TensorBoard.
+top matches to TensorBoard. A split without place-recognition ground truth (no
+database/queries loaders, e.g. CamVid) is skipped silently.
 """
 
 from __future__ import annotations
@@ -20,10 +24,9 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
 from semloc.callbacks.retrieval_grid import retrieval_grid
+from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES
 from semloc.metrics import evaluate, is_positive_matrix, positives_from_table
 from semloc.retrieval import exact_search
-
-DATABASE, QUERIES = 0, 1
 
 
 class RetrievalValidation(L.Callback):
@@ -47,14 +50,16 @@ class RetrievalValidation(L.Callback):
         self.ns = tuple(ns)
         self.grid_queries = grid_queries
         self.grid_top = grid_top
-        self._outputs: dict[int, list[torch.Tensor]] = {}
+        self._outputs: dict[str, list[torch.Tensor]] = {}
 
     # ---------------------------------------------------------- collection
     def _reset(self, *_) -> None:
-        self._outputs = {DATABASE: [], QUERIES: []}
+        self._outputs = {role: [] for role in RETRIEVAL_ROLES}
 
-    def _collect(self, outputs, dataloader_idx: int) -> None:
-        self._outputs[dataloader_idx].append(outputs.detach().float().cpu())
+    def _collect(self, trainer: L.Trainer, outputs, dataloader_idx: int, split: str) -> None:
+        role = trainer.datamodule.loader_roles(split)[dataloader_idx]
+        if role in self._outputs:
+            self._outputs[role].append(outputs.detach().float().cpu())
 
     on_validation_epoch_start = _reset
     on_test_epoch_start = _reset
@@ -62,10 +67,10 @@ class RetrievalValidation(L.Callback):
     def on_validation_batch_end(
         self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0
     ):
-        self._collect(outputs, dataloader_idx)
+        self._collect(trainer, outputs, dataloader_idx, "val")
 
     def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
-        self._collect(outputs, dataloader_idx)
+        self._collect(trainer, outputs, dataloader_idx, "test")
 
     # ------------------------------------------------------------- scoring
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -76,6 +81,8 @@ class RetrievalValidation(L.Callback):
         self._score(trainer, pl_module, "test")
 
     def _score(self, trainer: L.Trainer, pl_module: L.LightningModule, split: str) -> None:
+        if not set(RETRIEVAL_ROLES) <= set(trainer.datamodule.loader_roles(split)):
+            return  # no place-recognition ground truth in this split
         database, queries = trainer.datamodule.split(split)
         db_desc = torch.cat(self._outputs[DATABASE]).numpy()
         q_desc = torch.cat(self._outputs[QUERIES]).numpy()

@@ -2,10 +2,17 @@
 
 It reads a dataset (any reader), applies the geographic split (thesis Section 3.4:
 disjoint train / val / test along the route, with a guard gap), and serves:
-- the train split's database and query images for the descriptor cache of the
-  hard-negative miner, and images by row index for mined training tuples;
-- validation / test loaders as ``[database_loader, query_loader]`` (dataloader
-  index 0 = database, 1 = queries), which the retrieval-validation callback embeds.
+- ``train_on="tuples"`` (place recognition): the train split's database and query
+  images for the descriptor cache of the hard-negative miner, and images by row
+  index for mined training tuples;
+- ``train_on="labelled_images"`` (segmentation, thesis Section 3.2): shuffled,
+  jointly augmented (image, label map) batches of the train rows with a ``label_path``;
+- validation / test loaders, each with a ROLE (:meth:`GeoDataModule.loader_roles`):
+  ``database`` and ``queries`` where the split has place-recognition ground truth
+  (the retrieval-validation callback embeds and scores them), then ``labelled``
+  (image + label map) in ``labelled_images`` mode where the split has labels. So a
+  CamVid fit has only ``labelled`` loaders, and a SynthTown segmentation fit reports
+  mIoU and downstream recall@5 from one validation pass.
 ``modality`` picks the network input: RGB photographs (LD-VL) or colour-coded
 semantic masks (SD-VL).
 """
@@ -14,18 +21,28 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Dataset
 
-from semloc.data.datasets import GeoImageDataset, Modality, build_transform
+from semloc.data.datasets import (
+    GeoImageDataset,
+    LabelledImageDataset,
+    Modality,
+    build_joint_transform,
+    build_transform,
+)
 from semloc.data.readers import read_dataset
 from semloc.data.splits import assign_geographic_splits
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 
 SPLITS = ("train", "val", "test")
+DATABASE, QUERIES, LABELLED = "database", "queries", "labelled"
+RETRIEVAL_ROLES = (DATABASE, QUERIES)
+TrainOn = Literal["tuples", "labelled_images"]
 
 
 class GeoDataModule(L.LightningDataModule):
@@ -45,6 +62,8 @@ class GeoDataModule(L.LightningDataModule):
         split_gap_m: guard gap between splits (at least the negative threshold).
         split_variant: which split variant (thesis: average over at least two).
         augment: photometric augmentation of training RGB images.
+        train_on: ``tuples`` (place recognition: the task mines tuples from row
+            indices) or ``labelled_images`` (segmentation: image + label batches).
         generate: a SynthTown preset to generate into ``root`` when it does not exist
             (Lightning's ``prepare_data``), so a config runs on a fresh clone.
         generate_seed: seed of that generation.
@@ -67,11 +86,17 @@ class GeoDataModule(L.LightningDataModule):
         augment: bool = False,
         generate: str | None = None,
         generate_seed: int = 0,
+        train_on: TrainOn = "tuples",
     ) -> None:
         super().__init__()
+        if train_on not in ("tuples", "labelled_images"):
+            raise SemlocInputError(f"train_on must be tuples or labelled_images, got {train_on!r}")
+        if train_on == "labelled_images" and modality != "rgb":
+            raise SemlocInputError("train_on=labelled_images segments photographs: modality rgb")
         self.save_hyperparameters()
         self.root = Path(root)
         self.tables: dict[str, tuple[GeoImageTable, GeoImageTable]] = {}
+        self.labelled: dict[str, GeoImageTable] = {}
 
     # ---------------------------------------------------------------- set-up
     def prepare_data(self) -> None:
@@ -100,28 +125,50 @@ class GeoDataModule(L.LightningDataModule):
         return table
 
     def setup(self, stage: str | None = None) -> None:
-        """Read the table once and cut it into (database, queries) per split."""
-        if self.tables:
+        """Read the table once; cut each split into (database, queries) and labelled rows."""
+        if self.tables or self.labelled:
             return
         table = self.load_table()
+        tuples = self.hparams.train_on == "tuples"
         for split in SPLITS:
             rows = table.df["split"] == split
             if not rows.any():
                 continue
             sub = table.subset(rows.to_numpy())
-            if not {"database", "query"} <= set(sub.df["role"]):
+            if {"database", "query"} <= set(sub.df["role"]):
+                self.tables[split] = (sub.select(role="database"), sub.select(role="query"))
+            elif tuples:
                 raise SemlocInputError(
                     f"{table.source}: split {split!r} needs both database and query images"
                 )
-            self.tables[split] = (sub.select(role="database"), sub.select(role="query"))
-        if "train" not in self.tables or "val" not in self.tables:
+            labelled = (sub.df["label_path"] != "").to_numpy()
+            if not tuples and labelled.any():
+                self.labelled[split] = sub.subset(labelled)
+        if tuples and ("train" not in self.tables or "val" not in self.tables):
             raise SemlocInputError(f"{table.source}: needs non-empty train and val splits")
+        if not tuples and ("train" not in self.labelled or not self.loader_roles("val")):
+            raise SemlocInputError(
+                f"{table.source}: train_on=labelled_images needs train images with a "
+                "label_path and a val split"
+            )
 
     def split(self, name: str) -> tuple[GeoImageTable, GeoImageTable]:
         """(database, queries) tables of split ``name``."""
         if name not in self.tables:
-            raise SemlocInputError(f"{self.root}: no {name!r} split (have {sorted(self.tables)})")
+            raise SemlocInputError(
+                f"{self.root}: no {name!r} split with database and query images "
+                f"(have {sorted(self.tables)})"
+            )
         return self.tables[name]
+
+    def loader_roles(self, split: str) -> list[str]:
+        """Role of each val/test loader of ``split``, in loader order.
+
+        ``database`` and ``queries`` when the split has place-recognition ground truth,
+        then ``labelled`` when it has labelled images in ``labelled_images`` mode.
+        """
+        roles = list(RETRIEVAL_ROLES) if split in self.tables else []
+        return roles + ([LABELLED] if split in self.labelled else [])
 
     # ------------------------------------------------------------- datasets
     def dataset(self, table: GeoImageTable, train: bool = False) -> GeoImageDataset:
@@ -132,29 +179,58 @@ class GeoDataModule(L.LightningDataModule):
         )
         return GeoImageDataset(table, transform, hp.modality, hp.mask_dir)
 
-    def loader(self, table: GeoImageTable) -> DataLoader:
-        """An ordered, un-augmented loader of ``table`` for embedding."""
+    def _ordered(self, data: Dataset) -> DataLoader:
         return DataLoader(
-            self.dataset(table),
+            data,
             batch_size=self.hparams.eval_batch_size,
             shuffle=False,
             num_workers=self.hparams.num_workers,
         )
 
-    def retrieval_loaders(self, split: str) -> list[DataLoader]:
-        """``[database_loader, query_loader]`` of a split."""
-        database, queries = self.split(split)
-        return [self.loader(database), self.loader(queries)]
+    def loader(self, table: GeoImageTable) -> DataLoader:
+        """An ordered, un-augmented loader of ``table`` for embedding."""
+        return self._ordered(self.dataset(table))
+
+    def labelled_dataset(self, table: GeoImageTable, train: bool = False) -> LabelledImageDataset:
+        """(image, label map) pairs of ``table``, jointly augmented when ``train``."""
+        hp = self.hparams
+        transform = build_joint_transform(tuple(hp.image_size), train=train, augment=hp.augment)
+        return LabelledImageDataset(table, transform)
+
+    def evaluation_loaders(self, split: str) -> list[DataLoader]:
+        """The ordered loaders of a split, one per role of :meth:`loader_roles`, in order."""
+        loaders = []
+        for role in self.loader_roles(split):
+            if role == LABELLED:
+                loaders.append(self._ordered(self.labelled_dataset(self.labelled[split])))
+            else:
+                loaders.append(self.loader(self.split(split)[RETRIEVAL_ROLES.index(role)]))
+        if not loaders:
+            raise SemlocInputError(
+                f"{self.root}: no {split!r} images to evaluate (splits with database and "
+                f"query images: {sorted(self.tables)}; with labels: {sorted(self.labelled)})"
+            )
+        return loaders
 
     def train_dataloader(self) -> DataLoader:
-        """Shuffled batches of training-query row indices; the task mines their tuples."""
+        """``tuples``: shuffled batches of training-query row indices (the task mines their
+        tuples); ``labelled_images``: shuffled, augmented (image, label) batches."""
+        hp = self.hparams
+        if hp.train_on == "labelled_images":
+            data = self.labelled_dataset(self.labelled["train"], train=True)
+            return DataLoader(
+                data,
+                batch_size=hp.batch_size,
+                shuffle=True,
+                num_workers=hp.num_workers,
+                # DeepLabV3+'s image-pooling batch norm cannot train on a batch of one
+                drop_last=len(data) > hp.batch_size,
+            )
         _, queries = self.split("train")
-        return DataLoader(
-            torch.arange(len(queries)), batch_size=self.hparams.batch_size, shuffle=True
-        )
+        return DataLoader(torch.arange(len(queries)), batch_size=hp.batch_size, shuffle=True)
 
     def val_dataloader(self) -> list[DataLoader]:
-        return self.retrieval_loaders("val")
+        return self.evaluation_loaders("val")
 
     def test_dataloader(self) -> list[DataLoader]:
-        return self.retrieval_loaders("test")
+        return self.evaluation_loaders("test")

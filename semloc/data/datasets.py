@@ -5,6 +5,9 @@ map and colour-codes it with the CamVid palette, which is the input of the SD-VL
 network (thesis Section 3.4.2). Label maps come from the table's ``label_path``
 (ground truth) or, with ``mask_dir``, from a segmentation model's predictions
 written as ``<mask_dir>/<path with .png suffix>``.
+
+:class:`LabelledImageDataset` serves (photograph, label map) pairs for training and
+scoring the segmentation network itself (thesis Section 3.2).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from albumentations.pytorch import ToTensorV2
 from torch.utils.data import Dataset
 
 from semloc.data.images import load_label, load_rgb
-from semloc.data.palette import colorize
+from semloc.data.palette import VOID, colorize
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 
@@ -84,3 +87,65 @@ class GeoImageDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor | int]:
         return {"image": self.transform(image=self.read(index))["image"], "index": index}
+
+
+# Random rescaling of training images around the network size (DeepLab's usual
+# 0.5-2.0 is too much for 11 classes on small CPU-sized inputs).
+TRAIN_SCALE_LIMIT = (-0.25, 0.5)
+
+
+def build_joint_transform(
+    image_size: tuple[int, int], train: bool = False, augment: bool = False
+) -> A.Compose:
+    """Image and label map to (H, W) together (albumentations' ``mask`` target).
+
+    Evaluation: resize (label by nearest neighbour). Training adds the same random
+    rescale (x0.75-1.5), crop back to (H, W) (padding labelled void) and horizontal
+    flip to both, plus colour jitter of the image with ``augment``.
+    """
+    h, w = image_size
+    steps: list = [A.Resize(h, w)]
+    if train:
+        steps += [
+            A.RandomScale(scale_limit=TRAIN_SCALE_LIMIT, p=1.0),
+            A.RandomCrop(h, w, pad_if_needed=True, fill=0, fill_mask=VOID),
+            A.HorizontalFlip(p=0.5),
+        ]
+        if augment:
+            steps.append(A.ColorJitter(0.3, 0.3, 0.2, 0.02, p=0.8))
+    steps += [A.ToFloat(max_value=255.0), ToTensorV2()]
+    return A.Compose(steps)
+
+
+class LabelledImageDataset(Dataset):
+    """Rows with a ``label_path`` as ``{"image", "label", "index"}`` samples.
+
+    ``image`` is (3, H, W) float RGB in [0, 1], ``label`` (H, W) long class ids with
+    every id above :data:`~semloc.data.palette.VOID` (e.g. 255) mapped to void, so
+    that the loss and metrics ignore one id only.
+    """
+
+    def __init__(self, table: GeoImageTable, transform: A.Compose) -> None:
+        unlabelled = (table.df["label_path"] == "").to_numpy()
+        if unlabelled.any():
+            first = table.df.loc[unlabelled, "path"].iloc[0]
+            raise SemlocInputError(
+                f"{table.source}: {int(unlabelled.sum())} images have no label_path, e.g. {first}"
+            )
+        self.table = table
+        self.transform = transform
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor | int]:
+        row = self.table.df.iloc[index]
+        image = load_rgb(self.table.resolve(row["path"]))
+        label = np.minimum(load_label(self.table.resolve(row["label_path"])), VOID)
+        if label.shape != image.shape[:2]:
+            raise SemlocInputError(
+                f"{row['label_path']}: label map is {label.shape[1]}x{label.shape[0]}, "
+                f"its image {row['path']} {image.shape[1]}x{image.shape[0]}"
+            )
+        out = self.transform(image=image, mask=label)
+        return {"image": out["image"], "label": out["mask"].long(), "index": index}

@@ -1,15 +1,20 @@
 """What every semloc task shares: validation and test steps that return ``embed(batch)``.
 
-The datamodule's validation/test loaders are ``[database, queries]``; the
-:class:`~semloc.callbacks.RetrievalValidation` callback collects the returned
-descriptors and computes recall, so any task that can embed a batch is selected by
-downstream localization recall@5.
+Each validation/test loader of the datamodule has a role
+(``GeoDataModule.loader_roles``). For ``database`` and ``queries`` loaders the steps
+return the batch's descriptors, which the
+:class:`~semloc.callbacks.RetrievalValidation` callback collects to compute recall,
+so any task that can embed a batch is selected by downstream localization
+recall@5. Other roles go to :meth:`RetrievalTask.evaluate_batch`, which a task that
+scores them itself (segmentation: mIoU on ``labelled`` images) overrides.
 """
 
 from __future__ import annotations
 
 import lightning as L
 import torch
+
+from semloc.data.datamodule import RETRIEVAL_ROLES
 
 
 class RetrievalTask(L.LightningModule):
@@ -19,8 +24,28 @@ class RetrievalTask(L.LightningModule):
         """(N, D) descriptors of a batch of images (or descriptors)."""
         raise NotImplementedError
 
-    def validation_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> torch.Tensor:
-        return self.embed(batch)
+    def evaluate_batch(self, batch: dict, batch_idx: int, role: str, split: str) -> None:
+        """Score a batch of a non-retrieval loader (``role``) of ``split``; nothing here."""
 
-    def test_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> torch.Tensor:
-        return self.embed(batch)
+    def loader_role(self, split: str, dataloader_idx: int) -> str:
+        """The role of validation/test loader ``dataloader_idx`` of ``split``."""
+        return self.trainer.datamodule.loader_roles(split)[dataloader_idx]
+
+    def _step(
+        self, batch: dict, batch_idx: int, split: str, dataloader_idx: int
+    ) -> torch.Tensor | None:
+        role = self.loader_role(split, dataloader_idx)
+        if role in RETRIEVAL_ROLES:
+            return self.embed(batch)
+        self.evaluate_batch(batch, batch_idx, role, split)
+        return None
+
+    def validation_step(
+        self, batch: dict, batch_idx: int, dataloader_idx: int = 0
+    ) -> torch.Tensor | None:
+        return self._step(batch, batch_idx, "val", dataloader_idx)
+
+    def test_step(
+        self, batch: dict, batch_idx: int, dataloader_idx: int = 0
+    ) -> torch.Tensor | None:
+        return self._step(batch, batch_idx, "test", dataloader_idx)

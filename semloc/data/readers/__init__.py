@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from semloc.data.readers.camvid import is_camvid_layout, read_camvid
 from semloc.data.readers.csv_manifest import read_csv_manifest
 from semloc.data.readers.malaga import read_malaga_downtown, read_malaga_streetview
 from semloc.data.readers.robotcar_seasons import read_robotcar_seasons
@@ -27,6 +28,7 @@ READERS: dict[str, Callable[..., GeoImageTable]] = {
     "malaga-streetview": read_malaga_streetview,
     "malaga-downtown": read_malaga_downtown,
     "robotcar-seasons": read_robotcar_seasons,
+    "camvid": read_camvid,
 }
 
 __all__ = ["READERS", "detect_format", "read_dataset", "utm_filename_fields"]
@@ -43,7 +45,8 @@ def detect_format(path: str | Path) -> str:
     ``query/`` + ``ref/`` -> vprbench; ``Database/`` + ``Query/`` -> malaga-streetview;
     ``database/`` + ``queries/`` (also under ``images/<split>/``) -> utm-filenames;
     ``images/`` + ``3D-models/`` or ``robotcar_v2_train.txt`` or
-    ``images/overcast-reference/`` -> robotcar-seasons; ``*_GPS.txt`` -> malaga-downtown.
+    ``images/overcast-reference/`` -> robotcar-seasons; ``*_GPS.txt`` -> malaga-downtown;
+    ``train/`` + ``trainannot/`` (or ``train_labels/``) -> camvid.
     """
     path = Path(path)
     if path.is_file():
@@ -73,6 +76,8 @@ def detect_format(path: str | Path) -> str:
         return "robotcar-seasons"
     if any(name.endswith("_GPS.txt") for name in entries):
         return "malaga-downtown"
+    if is_camvid_layout(path):
+        return "camvid"
     raise SemlocInputError(
         f"{path}: cannot detect the dataset format from the folder layout; "
         f"pass format= one of: {_accepted()}"

@@ -1,0 +1,219 @@
+"""SegmentationModule: DeepLabV3+ trained on labelled street images (thesis Section 3.2).
+
+The thesis trains DeepLabV3+ (ImageNet ResNet-18 encoder) on CamVid's 11 classes
+("Pretrained DeepLabv3+"), then retrains it on weakly-labelled target-domain images
+("Retrained-1") plus horizon-adjusted source images ("Retrained-2"). This module
+trains on the datamodule's ``labelled_images`` batches with pixel-wise cross-entropy
+(void ignored), and scores every ``labelled`` validation/test loader with per-class
+IoU, their mean (``val/miou``) and pixel accuracy, logged per epoch with a few
+``input | prediction | ground truth`` panels in TensorBoard.
+
+Because the point of the segmentation is localization, :meth:`embed` turns the
+softmax probabilities into the hand-crafted class-ratio pyramid (Eq. 3.1, grids 1
+and 2): where the validation split has database and query images,
+:class:`~semloc.callbacks.RetrievalValidation` reports the downstream
+``val/recall@5`` of each checkpoint alongside its mIoU.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from lightning.pytorch.loggers import TensorBoardLogger
+from torch import Tensor, nn
+from torchmetrics import MetricCollection
+from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardIndex
+
+from semloc.callbacks.segmentation_grid import segmentation_panel
+from semloc.data.datamodule import LABELLED
+from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
+from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
+from semloc.errors import SemlocInputError
+from semloc.models.segmentation import build_deeplabv3plus
+from semloc.tasks.retrieval_task import RetrievalTask
+
+Optimizer = Literal["adamw", "sgd"]
+Schedule = Literal["poly", "cosine"]
+EVAL_SPLITS = ("val", "test")
+
+
+def _metrics(num_classes: int) -> MetricCollection:
+    """Per-class IoU (NaN for a class absent from predictions and labels) and pixel accuracy."""
+    return MetricCollection(
+        {
+            "iou": MulticlassJaccardIndex(
+                num_classes, average="none", ignore_index=VOID, zero_division=math.nan
+            ),
+            "pixel_acc": MulticlassAccuracy(num_classes, average="micro", ignore_index=VOID),
+        }
+    )
+
+
+class SegmentationModule(RetrievalTask):
+    """DeepLabV3+ for 11-class segmentation, selected by mIoU and downstream recall.
+
+    Args:
+        encoder: ``resnet18`` (thesis) or ``mobilenet_v2`` (ImageNet weights offline).
+        encoder_weights: ``imagenet``, an encoder state-dict file, or None (random).
+        num_classes: output classes (the CamVid 11; id 11 is void and ignored).
+        lr, weight_decay: optimiser settings.
+        optimizer: ``adamw`` or ``sgd`` (momentum ``momentum``, Nesterov off).
+        lr_schedule: ``poly`` (DeepLab's (1 - t/T)^0.9) or ``cosine``, stepped per
+            batch over the trainer's ``max_epochs`` (or ``max_steps``).
+        class_weights: cross-entropy weight per class (e.g. median-frequency
+            balancing), None for uniform.
+        descriptor_grids: the class-ratio pyramid of :meth:`embed` (Eq. 3.1).
+        log_images: images per validation epoch shown in TensorBoard (0: none).
+    """
+
+    def __init__(
+        self,
+        encoder: str = "resnet18",
+        encoder_weights: str | None = "imagenet",
+        num_classes: int = N_CLASSES,
+        lr: float = 1e-3,
+        weight_decay: float = 1e-4,
+        optimizer: Optimizer = "adamw",
+        momentum: float = 0.9,
+        lr_schedule: Schedule = "poly",
+        class_weights: Sequence[float] | None = None,
+        descriptor_grids: Sequence[int] = (1, 2),
+        log_images: int = 4,
+    ) -> None:
+        super().__init__()
+        if optimizer not in ("adamw", "sgd"):
+            raise SemlocInputError(f"optimizer must be adamw or sgd, got {optimizer!r}")
+        if lr_schedule not in ("poly", "cosine"):
+            raise SemlocInputError(f"lr_schedule must be poly or cosine, got {lr_schedule!r}")
+        if class_weights is not None and len(class_weights) != num_classes:
+            raise SemlocInputError(
+                f"class_weights has {len(class_weights)} values for {num_classes} classes"
+            )
+        self.save_hyperparameters()
+        self.net = build_deeplabv3plus(encoder, encoder_weights, num_classes)
+        weights = torch.tensor(class_weights, dtype=torch.float32) if class_weights else None
+        self.register_buffer("class_weights", weights, persistent=False)
+        self.metrics = nn.ModuleDict({s: _metrics(num_classes) for s in EVAL_SPLITS})
+        self.class_names = (
+            CAMVID_CLASSES if num_classes == N_CLASSES else tuple(map(str, range(num_classes)))
+        )
+
+    @classmethod
+    def load_from_checkpoint(cls, checkpoint_path: str | Path, **kwargs) -> SegmentationModule:
+        """Lightning's loader, without first initialising the encoder from ImageNet.
+
+        The checkpoint holds every weight, so the ImageNet file (for ResNet-18, a Hugging
+        Face Hub download) is not needed, and offline may not be available.
+        """
+        kwargs.setdefault("encoder_weights", None)
+        return super().load_from_checkpoint(checkpoint_path, **kwargs)
+
+    # ----------------------------------------------------------------- model
+    def forward(self, images: Tensor) -> Tensor:
+        """[0, 1] RGB ``(B, 3, H, W)`` -> class logits ``(B, C, H, W)``."""
+        return self.net(images)
+
+    @torch.no_grad()
+    def predict_probs(self, images: Tensor) -> Tensor:
+        """Softmax class probabilities ``(B, C, H, W)`` of [0, 1] RGB ``(B, 3, H, W)``.
+
+        Runs in eval mode without gradients (the previous mode is restored), on the
+        module's device; any H and W.
+        """
+        was_training = self.training
+        self.eval()
+        try:
+            return self.net(images.to(self.device, torch.float32)).softmax(dim=1)
+        finally:
+            self.train(was_training)
+
+    def embed(self, batch: dict) -> Tensor:
+        """Class-ratio pyramid (Eq. 3.1) of the softmax probabilities: ``(B, grids² x C)``."""
+        probs = self.net(batch["image"]).softmax(dim=1)
+        return class_ratio_pyramid_soft(probs, grids=tuple(self.hparams.descriptor_grids))
+
+    def loss(self, logits: Tensor, labels: Tensor) -> Tensor:
+        """Pixel-wise cross-entropy; void pixels are ignored."""
+        return F.cross_entropy(logits, labels, weight=self.class_weights, ignore_index=VOID)
+
+    # -------------------------------------------------------------- training
+    def training_step(self, batch: dict, batch_idx: int) -> Tensor | None:
+        labels = batch["label"]
+        if not (labels != VOID).any():
+            return None  # an all-void batch has no loss to follow
+        loss = self.loss(self.net(batch["image"]), labels)
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(labels))
+        return loss
+
+    def configure_optimizers(self) -> dict:
+        hp = self.hparams
+        params = [p for p in self.parameters() if p.requires_grad]
+        if hp.optimizer == "adamw":
+            opt = torch.optim.AdamW(params, lr=hp.lr, weight_decay=hp.weight_decay)
+        else:
+            opt = torch.optim.SGD(
+                params, lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay
+            )
+        total = max(1, int(self.trainer.estimated_stepping_batches))
+        if hp.lr_schedule == "poly":
+            sched = torch.optim.lr_scheduler.LambdaLR(
+                opt, lambda step: max(0.0, 1.0 - step / total) ** 0.9
+            )
+        else:
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    # ------------------------------------------------------------ evaluation
+    def evaluate_batch(self, batch: dict, batch_idx: int, role: str, split: str) -> None:
+        """Accumulate IoU / pixel accuracy of a ``labelled`` batch; log its loss and, for
+        the first validation batch, the TensorBoard panel."""
+        if role != LABELLED:
+            return
+        logits = self.net(batch["image"])
+        labels = batch["label"]
+        predictions = logits.argmax(dim=1)
+        self.metrics[split].update(predictions, labels)
+        if (labels != VOID).any():
+            loss = self.loss(logits, labels)
+            # one labelled loader per split: no "/dataloader_idx_N" suffix on the name
+            self.log(f"{split}/loss", loss, batch_size=len(labels), add_dataloader_idx=False)
+        if batch_idx == 0 and self.hparams.log_images > 0:
+            self._log_panel(batch["image"], predictions, labels, split)
+
+    def _log_panel(self, images: Tensor, predictions: Tensor, labels: Tensor, split: str) -> None:
+        logger = next((lg for lg in self.loggers if isinstance(lg, TensorBoardLogger)), None)
+        if logger is None or self.trainer.sanity_checking:
+            return
+        n = self.hparams.log_images
+        panel = segmentation_panel(images[:n], predictions[:n], labels[:n])
+        logger.experiment.add_image(
+            f"{split}/segmentation", panel, global_step=self.global_step, dataformats="HWC"
+        )
+
+    def _log_metrics(self, split: str) -> None:
+        metrics = self.metrics[split]
+        if not metrics["iou"].update_called:
+            return
+        scores = metrics.compute()
+        metrics.reset()
+        iou = scores["iou"]
+        values = {f"{split}/miou": iou.nanmean(), f"{split}/pixel_acc": scores["pixel_acc"]}
+        values.update(
+            {
+                f"{split}/iou/{name}": v
+                for name, v in zip(self.class_names, iou, strict=True)
+                if not v.isnan()
+            }
+        )
+        self.log_dict(values)
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metrics("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metrics("test")
