@@ -91,7 +91,7 @@ class RetrievalValidation(L.Callback):
         k = min(max(self.ns), len(database))
         found = exact_search(q_desc, db_desc, k=k)
         result = evaluate(
-            found.indices, queries, database, radius_m=self.radius_m, ns=range(1, k + 1)
+            found.indices, queries, database, self.radius_m, ns=range(1, k + 1), ds=[self.radius_m]
         )
         metrics = {f"{split}/recall@{n}": result["recall@N"][n] for n in self.ns if n <= k}
         if "top1_recall@D" in result:
