@@ -198,6 +198,56 @@ def _add_segment_commands(sub) -> None:
     p.set_defaults(func=_cmd_segment_retrain2)
 
 
+def _cmd_index_build(args: argparse.Namespace) -> None:
+    from semloc.descriptors.store import DescriptorStore
+    from semloc.index import build_index
+
+    out = Path(args.out)
+    ensure_writable_dir(out.parent)
+    index = build_index(DescriptorStore.open(args.store), kind=args.kind, pca_dim=args.pca_dim)
+    index.save(out)
+    print(f"{args.kind} index of {len(index)} descriptors ({index.dim}-d): {out}")
+
+
+def _cmd_index_search(args: argparse.Namespace) -> None:
+    from semloc.descriptors.store import DescriptorStore
+    from semloc.index import DescriptorIndex
+    from semloc.io import write_json_atomic
+
+    index = DescriptorIndex.load(args.index)
+    queries = DescriptorStore.open(args.queries)
+    found = index.search_store(queries, k=args.k)
+    # the thesis's k x m neighbour and distance matrices (one column per query)
+    write_json_atomic(
+        args.out,
+        {
+            "queries": queries.paths,
+            "database": index.meta["paths"],
+            "indices_k_by_m": found.indices.T.tolist(),
+            "distances_k_by_m": found.distances.T.tolist(),
+        },
+    )
+    print(f"top-{args.k} of {len(queries)} queries: {args.out}")
+
+
+def _add_index_commands(sub) -> None:
+    """`semloc index build|search` over descriptor stores (faiss)."""
+    idx = sub.add_parser("index", help="faiss indexes of descriptor stores")
+    isub = idx.add_subparsers(dest="index_command", required=True, parser_class=_Parser)
+    p = isub.add_parser("build", help="index a database descriptor store")
+    p.add_argument("--store", required=True, help="database store (.npy + .json)")
+    p.add_argument("--out", required=True, help="index folder")
+    p.add_argument("--kind", choices=["flat", "hnsw", "ivfpq"], default="flat")
+    p.add_argument("--pca-dim", type=int, default=None)
+    p.set_defaults(func=_cmd_index_build)
+    p = isub.add_parser("search", help="search a query store; writes k x m matrices as JSON")
+    p.add_argument("--index", required=True, help="index folder")
+    p.add_argument("--queries", required=True, help="query store of the same model")
+    p.add_argument("--k", type=int, default=10)
+    p.add_argument("--out", required=True, help="JSON file of the results")
+    p.set_defaults(func=_cmd_index_search)
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_demo
 
@@ -263,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_pca)
 
     _add_segment_commands(sub)
+    _add_index_commands(sub)
 
     p = sub.add_parser("demo", help="end-to-end job on SynthTown: generate, evaluate, report")
     p.add_argument("--out", default="runs/demo")

@@ -16,3 +16,13 @@ def shared_data() -> Path:
     if not root.is_dir():
         pytest.skip(f"shared data folder {root} not present")
     return root
+
+
+@pytest.fixture(scope="session")
+def synthtown_tiny(tmp_path_factory) -> Path:
+    """SynthTown `tiny` (seed 0), generated once per test session: treat it as read-only."""
+    from semloc.data.synthtown import generate
+
+    out = tmp_path_factory.mktemp("synthtown-tiny")
+    generate("tiny", out, seed=0, progress=False)
+    return out

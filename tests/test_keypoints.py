@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from semloc.data.synthtown import generate
+from semloc.data.table import GeoImageTable
 from semloc.descriptors.keypoints import KeypointIndex, extract_keypoints, keypoint_search
 from semloc.errors import SemlocInputError
 from semloc.metrics import evaluate, positives_from_table
@@ -27,9 +27,9 @@ def _shifted(img: np.ndarray, dy: int = 3, dx: int = 4) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny(synthtown_tiny):
     """SynthTown tiny: the reference database and the overcast / night query drives."""
-    table = generate("tiny", tmp_path_factory.mktemp("synthtown") / "tiny", seed=0, progress=False)
+    table = GeoImageTable.load(synthtown_tiny)
     return table.select(role="database"), table
 
 

@@ -1,5 +1,6 @@
 """NetVLAD training through `semloc fit`: TensorBoard metrics, recall@5 checkpoints, resume."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -7,7 +8,6 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from semloc.cli import main
-from semloc.data.synthtown import generate
 from semloc.descriptors.store import DescriptorStore
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -15,10 +15,8 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "netvlad" / "synthtow
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("tiny-fit")
-    generate("tiny", out, seed=0)
-    return out
+def tiny(synthtown_tiny) -> Path:
+    return synthtown_tiny
 
 
 def _fit(data: Path, runs: Path, epochs: int, *extra: str, command: str = "fit") -> int:
@@ -103,6 +101,41 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     assert code == 0
     night = DescriptorStore.open(stores / "night", verify=True)
     assert night.dim == 16 * 256 and len(night) == len(night.paths) > 0
+
+    # `semloc index build|search`: the night queries against the test database
+    assert (
+        main(
+            ["extract", "--ckpt", str(best[0]), "--data", str(tiny), "--out", str(stores)]
+            + ["--split", "test", "--role", "database"]
+        )
+        == 0
+    )
+    index = tmp_path / "index"
+    assert (
+        main(["index", "build", "--store", str(stores / "overcast-reference"), "--out", str(index)])
+        == 0
+    )
+    hits = tmp_path / "hits.json"
+    assert (
+        main(
+            [
+                "index",
+                "search",
+                "--index",
+                str(index),
+                "--queries",
+                str(stores / "night"),
+                "--k",
+                "3",
+                "--out",
+                str(hits),
+            ]
+        )
+        == 0
+    )
+    matrices = json.loads(hits.read_text())
+    assert len(matrices["indices_k_by_m"]) == 3
+    assert len(matrices["indices_k_by_m"][0]) == len(night) == len(matrices["queries"])
 
     # `semloc pca` adds a whitened projection fitted on training descriptors
     reduced = tmp_path / "pca.ckpt"

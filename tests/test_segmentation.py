@@ -16,7 +16,6 @@ from semloc.data.images import load_label
 from semloc.data.palette import BUILDING, CAR, PAVEMENT, POLE, ROAD, SKY, VOID
 from semloc.data.readers import detect_format, read_dataset
 from semloc.data.readers.camvid import CAMVID32_COLOURS, CAMVID32_TO_11, read_camvid
-from semloc.data.synthtown import generate
 from semloc.errors import SemlocInputError
 from semloc.models import segmentation as seg
 from semloc.models.backbones import imagenet_weights_path
@@ -27,10 +26,8 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "segmentation" / "cam
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("tiny-seg")
-    generate("tiny", out, seed=0)
-    return out
+def tiny(synthtown_tiny) -> Path:
+    return synthtown_tiny
 
 
 def _mobilenet_weights() -> str | None:

@@ -9,7 +9,6 @@ import torch
 
 from semloc.data.datasets import GeoImageDataset, build_transform
 from semloc.data.readers import read_dataset
-from semloc.data.synthtown import generate
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError
 from semloc.extract import extract_store
@@ -179,10 +178,8 @@ IMAGE_SIZE = (72, 96)
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("tiny-store")
-    generate("tiny", out, seed=0, progress=False)
-    return out
+def tiny(synthtown_tiny) -> Path:
+    return synthtown_tiny
 
 
 @pytest.fixture(scope="module")

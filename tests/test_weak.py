@@ -23,7 +23,6 @@ from semloc.data.palette import (
     VOID,
 )
 from semloc.data.readers import read_dataset
-from semloc.data.synthtown import generate
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import pairwise_haversine
@@ -69,8 +68,8 @@ class GroundTruthModel:
 
 
 @pytest.fixture(scope="module")
-def synthtown(tmp_path_factory) -> GeoImageTable:
-    return generate("tiny", tmp_path_factory.mktemp("synthtown"), seed=0, progress=False)
+def synthtown(synthtown_tiny) -> GeoImageTable:
+    return GeoImageTable.load(synthtown_tiny)
 
 
 @pytest.fixture(scope="module")
