@@ -167,9 +167,13 @@ def downstream_recall(table: GeoImageTable, masks: dict[str, dict[str, Path]]) -
     return out
 
 
-def synthtown_benchmark(data: Path, work: Path, epochs: int, per_traversal: int) -> dict:
+def synthtown_benchmark(
+    data: Path, work: Path, teacher_epochs: int, epochs: int, per_traversal: int
+) -> dict:
     size = (120, 160)
-    teacher_ckpt, _ = fit("synthtown_source", data / "source-city", work / "teacher", epochs)
+    teacher_ckpt, _ = fit(
+        "synthtown_source", data / "source-city", work / "teacher", teacher_epochs
+    )
     predicted = work / "predicted"
     predict_masks(teacher_ckpt, data, predicted)
     retrain1 = work / "retrain1"
@@ -208,7 +212,8 @@ def synthtown_benchmark(data: Path, work: Path, epochs: int, per_traversal: int)
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--camvid-epochs", type=int, default=3)
-    parser.add_argument("--synth-epochs", type=int, default=4)
+    parser.add_argument("--teacher-epochs", type=int, default=20)
+    parser.add_argument("--synth-epochs", type=int, default=10)
     parser.add_argument("--per-traversal", type=int, default=40)
     parser.add_argument("--camvid-size", default="192,256", help="H,W for CamVid training")
     shared = Path(os.environ.get("SEMLOC_SHARED_DATA", REPO.parent / "shared" / "data"))

@@ -13,8 +13,12 @@ disjoint train / val / test along the route, with a guard gap), and serves:
   (image + label map) in ``labelled_images`` mode where the split has labels. So a
   CamVid fit has only ``labelled`` loaders, and a SynthTown segmentation fit reports
   mIoU and downstream recall@5 from one validation pass.
-``modality`` picks the network input: RGB photographs (LD-VL) or colour-coded
-semantic masks (SD-VL).
+``modality`` picks the network input: RGB photographs (LD-VL), colour-coded
+semantic masks (SD-VL), or ``descriptors``: per image, the concatenation of the
+descriptor stores in ``descriptor_stores`` (the [SD ‖ LD] input of Hybrid-VL_FL,
+thesis Section 3.5.2, see :mod:`semloc.data.descriptor_data`), served as
+``{"image": (D,) tensor, "index"}`` by the same loaders. Only in that modality may
+``train_queries_from`` add the val queries to the training queries (Section 3.5.2).
 """
 
 from __future__ import annotations
@@ -30,10 +34,10 @@ from torch.utils.data import DataLoader, Dataset
 from semloc.data.datasets import (
     GeoImageDataset,
     LabelledImageDataset,
-    Modality,
     build_joint_transform,
     build_transform,
 )
+from semloc.data.descriptor_data import ConcatenatedDescriptors, DescriptorDataset
 from semloc.data.readers import read_dataset
 from semloc.data.splits import assign_geographic_splits
 from semloc.data.table import GeoImageTable
@@ -43,6 +47,7 @@ SPLITS = ("train", "val", "test")
 DATABASE, QUERIES, LABELLED = "database", "queries", "labelled"
 RETRIEVAL_ROLES = (DATABASE, QUERIES)
 TrainOn = Literal["tuples", "labelled_images"]
+DataModality = Literal["rgb", "segmentation", "descriptors"]
 
 
 class GeoDataModule(L.LightningDataModule):
@@ -51,7 +56,7 @@ class GeoDataModule(L.LightningDataModule):
     Args:
         root: dataset folder (or manifest.csv) readable by :func:`read_dataset`.
         format: reader name; detected from the layout when None.
-        modality: ``rgb`` or ``segmentation`` (colour-coded masks).
+        modality: ``rgb``, ``segmentation`` (colour-coded masks) or ``descriptors``.
         mask_dir: predicted masks for ``segmentation`` (ground-truth labels when None).
         image_size: network input (height, width).
         batch_size: training tuples per step (thesis: 4).
@@ -67,13 +72,17 @@ class GeoDataModule(L.LightningDataModule):
         generate: a SynthTown preset to generate into ``root`` when it does not exist
             (Lightning's ``prepare_data``), so a config runs on a fresh clone.
         generate_seed: seed of that generation.
+        descriptor_stores: for ``descriptors``: one store folder per method, concatenated
+            in this order (``semloc extract`` output, ``<traversal>.npy/.json``).
+        train_queries_from: splits whose queries train (tuples); anything but
+            ``["train"]`` needs ``descriptors`` (Hybrid-VL_FL trains on train + val).
     """
 
     def __init__(
         self,
         root: str,
         format: str | None = None,
-        modality: Modality = "rgb",
+        modality: DataModality = "rgb",
         mask_dir: str | None = None,
         image_size: tuple[int, int] = (120, 160),
         batch_size: int = 4,
@@ -87,14 +96,25 @@ class GeoDataModule(L.LightningDataModule):
         generate: str | None = None,
         generate_seed: int = 0,
         train_on: TrainOn = "tuples",
+        descriptor_stores: Sequence[str] | None = None,
+        train_queries_from: Sequence[str] = ("train",),
     ) -> None:
         super().__init__()
         if train_on not in ("tuples", "labelled_images"):
             raise SemlocInputError(f"train_on must be tuples or labelled_images, got {train_on!r}")
         if train_on == "labelled_images" and modality != "rgb":
             raise SemlocInputError("train_on=labelled_images segments photographs: modality rgb")
+        if (modality == "descriptors") != bool(descriptor_stores):
+            raise SemlocInputError("descriptor_stores go with modality descriptors, and only it")
+        if list(train_queries_from) != ["train"] and modality != "descriptors":
+            raise SemlocInputError("train_queries_from other than [train] needs descriptors")
+        if not train_queries_from or not set(train_queries_from) <= {"train", "val"}:
+            raise SemlocInputError(
+                f"train_queries_from {list(train_queries_from)}: train and/or val (never test)"
+            )
         self.save_hyperparameters()
         self.root = Path(root)
+        self.descriptors = ConcatenatedDescriptors(descriptor_stores) if descriptor_stores else None
         self.tables: dict[str, tuple[GeoImageTable, GeoImageTable]] = {}
         self.labelled: dict[str, GeoImageTable] = {}
 
@@ -161,6 +181,11 @@ class GeoDataModule(L.LightningDataModule):
             )
         return self.tables[name]
 
+    def training_queries(self) -> list[tuple[str, GeoImageTable, GeoImageTable]]:
+        """``(split, database, queries)`` of each split in ``train_queries_from``; the training
+        loader's indices run over their queries, concatenated in this order."""
+        return [(name, *self.split(name)) for name in self.hparams.train_queries_from]
+
     def loader_roles(self, split: str) -> list[str]:
         """Role of each val/test loader of ``split``, in loader order.
 
@@ -171,9 +196,14 @@ class GeoDataModule(L.LightningDataModule):
         return roles + ([LABELLED] if split in self.labelled else [])
 
     # ------------------------------------------------------------- datasets
-    def dataset(self, table: GeoImageTable, train: bool = False) -> GeoImageDataset:
-        """Images of ``table`` in the configured modality (augmented when ``train``)."""
+    def dataset(
+        self, table: GeoImageTable, train: bool = False
+    ) -> GeoImageDataset | DescriptorDataset:
+        """Images of ``table`` in the configured modality (augmented when ``train``), or
+        their concatenated descriptors for ``descriptors``."""
         hp = self.hparams
+        if self.descriptors is not None:
+            return DescriptorDataset(table, self.descriptors.vectors(table))
         transform = build_transform(
             tuple(hp.image_size), augment=train and hp.augment, modality=hp.modality
         )
@@ -226,8 +256,8 @@ class GeoDataModule(L.LightningDataModule):
                 # DeepLabV3+'s image-pooling batch norm cannot train on a batch of one
                 drop_last=len(data) > hp.batch_size,
             )
-        _, queries = self.split("train")
-        return DataLoader(torch.arange(len(queries)), batch_size=hp.batch_size, shuffle=True)
+        n_queries = sum(len(queries) for _, _, queries in self.training_queries())
+        return DataLoader(torch.arange(n_queries), batch_size=hp.batch_size, shuffle=True)
 
     def val_dataloader(self) -> list[DataLoader]:
         return self.evaluation_loaders("val")
