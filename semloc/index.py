@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike
 from semloc import __version__
 from semloc.descriptors.store import DescriptorStore
 from semloc.errors import SemlocInputError
+from semloc.io import read_json_sidecar
 from semloc.models.pca import PCAProjection, fit_pca
 from semloc.retrieval import SearchResult
 
@@ -379,16 +380,8 @@ def _replace_dir(new: Path, target: Path) -> None:
 
 
 def _read_sidecar(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise SemlocInputError(f"{path}: index sidecar not found")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SemlocInputError(f"{path}: not a readable JSON index sidecar ({exc})") from None
     required = ("kind", "params", "dim", "index_dim", "pca_dim", "count", *STORE_KEYS)
-    missing = [key for key in required if not isinstance(meta, dict) or key not in meta]
-    if missing:
-        raise SemlocInputError(f"{path}: index sidecar lacks {', '.join(missing)}")
+    meta = read_json_sidecar(path, "index sidecar", required)
     if meta["kind"] not in KINDS:
         raise SemlocInputError(f"{path}: unknown index kind {meta['kind']!r}")
     return meta

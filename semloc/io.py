@@ -70,3 +70,20 @@ def write_with_atomic(target: str | os.PathLike, writer: Callable[[Path], None])
         finally:
             if real_tmp.exists():
                 real_tmp.unlink()
+
+
+def read_json_sidecar(path: str | os.PathLike, what: str, required: tuple[str, ...]) -> dict:
+    """A JSON object with the ``required`` keys, or a one-line error naming ``path``."""
+    path = Path(path)
+    if not path.is_file():
+        raise SemlocInputError(f"{path}: {what} not found")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SemlocInputError(f"{path}: not a readable JSON {what} ({exc})") from None
+    if not isinstance(meta, dict):
+        raise SemlocInputError(f"{path}: {what} must be a JSON object")
+    missing = [key for key in required if key not in meta]
+    if missing:
+        raise SemlocInputError(f"{path}: {what} lacks {', '.join(missing)}")
+    return meta

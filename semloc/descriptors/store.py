@@ -32,7 +32,7 @@ from numpy.lib.format import open_memmap
 
 from semloc import __version__
 from semloc.errors import SemlocInputError
-from semloc.io import write_json_atomic
+from semloc.io import read_json_sidecar, write_json_atomic
 
 REQUIRED_META = ("model_id", "model_hash", "modality", "traversal", "paths", "normalisation")
 """Keys the caller of :class:`DescriptorStoreWriter` must give."""
@@ -252,18 +252,7 @@ class DescriptorStore:
 
 
 def _read_sidecar(json_path: Path) -> dict[str, Any]:
-    if not json_path.is_file():
-        raise SemlocInputError(f"{json_path}: descriptor store sidecar not found")
-    try:
-        meta = json.loads(json_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SemlocInputError(f"{json_path}: not a readable JSON sidecar ({exc})") from None
-    if not isinstance(meta, dict):
-        raise SemlocInputError(f"{json_path}: sidecar must be a JSON object")
-    missing = [k for k in SIDECAR_KEYS if k not in meta]
-    if missing:
-        raise SemlocInputError(f"{json_path}: sidecar lacks {', '.join(missing)}")
-    return meta
+    return read_json_sidecar(json_path, "descriptor store sidecar", tuple(SIDECAR_KEYS))
 
 
 def _read_array(npy_path: Path) -> np.memmap:
