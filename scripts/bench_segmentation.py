@@ -231,8 +231,11 @@ def main() -> int:
         generate("small", data, seed=0)
     payload: dict = {"benchmark": "segmentation", "command": " ".join(["python", *sys.argv])}
     payload.update(
-        synthtown_benchmark(data, work / "synthtown", args.synth_epochs, args.per_traversal)
+        synthtown_benchmark(
+            data, work / "synthtown", args.teacher_epochs, args.synth_epochs, args.per_traversal
+        )
     )
+    payload["epochs"] = {"teacher": args.teacher_epochs, "retrained": args.synth_epochs}
     write_json_atomic(args.out, payload)  # keep the SynthTown part if CamVid is interrupted
     if not args.skip_camvid:
         size = tuple(int(v) for v in args.camvid_size.split(","))
