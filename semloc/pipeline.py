@@ -1,13 +1,13 @@
 """Stage chaining with cached artifacts: it holds no logic of its own (DESIGN.md).
 
-``run_demo`` = SynthTown generation (skipped when the folder already holds the same
-preset and seed, so an interrupted demo resumes) → the two non-learnt baselines and
-their decision-level hybrid (W chosen on val) on the test split → report.
+``run_demo`` = SynthTown generation (which renders only missing frames when the
+folder already holds the same preset and seed, so an interrupted demo resumes) → the
+two non-learnt baselines and their decision-level hybrid (W chosen on val) on the
+test split → report.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,17 +18,6 @@ from semloc.hybrid import plot_w_ablation
 from semloc.report import write_report
 
 DEMO_METHODS = ("thumbnail", "sd_handcrafted_gt")
-CONFIG_ECHO = "synthtown.json"
-
-
-def synthtown_cached(out: Path, preset: str, seed: int) -> GeoImageTable:
-    """The SynthTown dataset in ``out``, generated only if absent or made with other settings."""
-    echo = out / CONFIG_ECHO
-    if echo.is_file() and (out / "manifest.csv").is_file():
-        cfg = json.loads(echo.read_text())
-        if cfg.get("preset") == preset and cfg.get("seed") == seed:
-            return GeoImageTable.load(out)
-    return generate(preset, out, seed=seed)
 
 
 def _contact_sheets(table: GeoImageTable, out: Path) -> dict[str, Path]:
@@ -65,5 +54,5 @@ def hybrid_report(data: Path, ld_method: str, sd_method: str, out: Path) -> Path
 def run_demo(out: Path, preset: str = "small", seed: int = 0) -> Path:
     """The end-to-end demo job; returns the path of the Markdown report."""
     data = out / f"synthtown-{preset}-seed{seed}"
-    synthtown_cached(data, preset, seed)
+    generate(preset, data, seed=seed, progress=False)  # renders only missing frames
     return hybrid_report(data, *DEMO_METHODS, out / "report")
