@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/semloc demo --out runs/demo
+	$(BIN)/semloc pipeline --config configs/pipeline/synthtown.yaml --out runs/demo
 
 test: $(STAMP) lint
 	$(BIN)/pytest -q

@@ -248,12 +248,14 @@ def _add_index_commands(sub) -> None:
     p.set_defaults(func=_cmd_index_search)
 
 
-def _cmd_demo(args: argparse.Namespace) -> None:
-    from semloc.pipeline import run_demo
+def _cmd_pipeline(args: argparse.Namespace) -> None:
+    from semloc.pipeline import run_pipeline
 
     out = ensure_writable_dir(Path(args.out))
-    report = run_demo(out, preset=args.preset, seed=args.seed)
-    print(f"report: {report}")
+    records = run_pipeline(args.config, out, quick=args.quick, force=args.force)
+    skipped = sum(r["skipped"] for r in records.values())
+    print(f"{len(records)} stages ({skipped} unchanged and skipped)")
+    print(f"report: {records['report']['outputs']['report']}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -315,11 +317,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_segment_commands(sub)
     _add_index_commands(sub)
 
-    p = sub.add_parser("demo", help="end-to-end job on SynthTown: generate, evaluate, report")
-    p.add_argument("--out", default="runs/demo")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_cmd_demo)
+    p = sub.add_parser("pipeline", help="every stage, data to report, with cached artifacts")
+    p.add_argument("--config", required=True, help="configs/pipeline/<dataset>.yaml")
+    p.add_argument("--out", required=True, help="run folder (stages, report.md, report.json)")
+    p.add_argument("--quick", action="store_true", help="merge the config's CI-sized `quick`")
+    p.add_argument(
+        "--force", nargs="+", default=[], metavar="STAGE", help="rerun these stages (or all)"
+    )
+    p.set_defaults(func=_cmd_pipeline)
     return parser
 
 

@@ -36,8 +36,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,7 +49,7 @@ from numpy.typing import ArrayLike
 from semloc import __version__
 from semloc.descriptors.store import DescriptorStore
 from semloc.errors import SemlocInputError
-from semloc.io import read_json_sidecar
+from semloc.io import atomic_dir, read_json_sidecar
 from semloc.models.pca import PCAProjection, fit_pca
 from semloc.retrieval import SearchResult
 
@@ -171,29 +169,14 @@ class DescriptorIndex:
 
     # ------------------------------------------------------------- save / load
     def save(self, folder: str | os.PathLike) -> None:
-        """Write the index folder atomically: built in a temporary sibling, then renamed.
-
-        An existing folder is replaced; it is moved aside before the rename and deleted
-        after, so an interruption leaves the old index, the new one, or the old one
-        under a hidden ``.<name>.old.*`` name, never a half-written folder.
-        """
-        folder = Path(folder)
-        try:
-            folder.parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(
-                tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent)
-            )
-        except OSError as exc:
-            raise SemlocInputError(f"{folder.parent}: output folder not writable ({exc})") from None
-        try:
+        """Write the index folder atomically (:func:`semloc.io.atomic_dir`): built in a
+        temporary sibling, then renamed; an existing folder is replaced."""
+        with atomic_dir(folder) as tmp:
             faiss.write_index(self.index, str(tmp / INDEX_FILE))
             if self.pca is not None:
                 state = {name: t.numpy() for name, t in self.pca.state_dict().items()}
                 np.savez(tmp / PCA_FILE, **state)
             (tmp / SIDECAR_FILE).write_text(json.dumps(self.meta, indent=2, sort_keys=True) + "\n")
-            _replace_dir(tmp, folder)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
 
     @classmethod
     def load(cls, folder: str | os.PathLike) -> DescriptorIndex:
@@ -368,17 +351,6 @@ def _chunks(vectors: np.ndarray) -> Iterator[tuple[int, np.ndarray]]:
 
 
 # ----------------------------------------------------------------- save / load
-def _replace_dir(new: Path, target: Path) -> None:
-    """Rename ``new`` onto ``target``, moving an existing ``target`` aside first."""
-    old = None
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        os.replace(target, old / target.name)
-    os.replace(new, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
 def _read_sidecar(path: Path) -> dict[str, Any]:
     required = ("kind", "params", "dim", "index_dim", "pca_dim", "count", *STORE_KEYS)
     meta = read_json_sidecar(path, "index sidecar", required)

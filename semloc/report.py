@@ -9,7 +9,7 @@ one panel for all queries and one per query condition.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,7 @@ from semloc.io import write_json_atomic, write_text_atomic, write_with_atomic
 ALL = "all"
 TABLE_NS = (1, 5, 10)
 TABLE_D = 25
+SUMMARY_DS = (5, 10, 25, 50)
 MISSING = "–"
 RECALL_N_PNG = "recall_at_n.png"
 TOP1_D_PNG = "top1_recall_at_d.png"
@@ -112,9 +113,12 @@ def _markdown(
     plots: list[str],
     images: Mapping[str, str],
     notes: list[str],
+    sections: Sequence[str],
 ) -> str:
     lines = [f"# {title}", ""]
     lines += [f"- {note}" for note in notes] + ([""] if notes else [])
+    for section in sections:
+        lines += [section.rstrip(), ""]
     for panel, methods in panels.items():
         heading = "All queries" if panel == ALL else f"Condition: {panel}"
         lines += [f"## {heading}", "", *_table(methods), ""]
@@ -124,12 +128,35 @@ def _markdown(
     return "\n".join(lines)
 
 
+def compact_summary(summary: Mapping) -> dict:
+    """The headline numbers of one :func:`semloc.metrics.evaluate` summary: Recall@1/5/10
+    and Top-1 recall@5/10/25/50 m, keyed by strings (the stable report.json schema)."""
+    recall, top1 = _curve(summary["recall@N"]), _curve(summary.get("top1_recall@D", {}))
+    out = {"recall@n": {str(n): recall[n] for n in TABLE_NS if n in recall}}
+    out["top1_recall@d"] = {f"{d:g}": top1[d] for d in SUMMARY_DS if d in top1}
+    return out
+
+
+def summary_schema(results: Mapping[str, Mapping]) -> dict:
+    """``{"methods": {name: compact}, "per_condition": {cond: {"methods": {...}}}}``."""
+    panels = _panels(results)
+    return {
+        "methods": {m: compact_summary(s) for m, s in panels.pop(ALL).items()},
+        "per_condition": {
+            cond: {"methods": {m: compact_summary(s) for m, s in methods.items()}}
+            for cond, methods in panels.items()
+        },
+    }
+
+
 def write_report(
     results: Mapping[str, Mapping],
     out_dir: str | os.PathLike,
     title: str,
     images: Mapping[str, str | os.PathLike] | None = None,
     notes: list[str] | None = None,
+    sections: Sequence[str] = (),
+    extra: Mapping | None = None,
 ) -> Path:
     """Write ``report.json``, ``report.md`` and the Recall@N / Top-1 recall@D PNGs to ``out_dir``.
 
@@ -138,7 +165,10 @@ def write_report(
     and Top-1 recall@25m (thesis Section 4.1), with the query counts, followed by links
     to the plots and to the extra ``images`` (``{caption: path}``, linked relative to
     ``out_dir``). ``top1_recall_at_d.png`` is drawn only when some method has
-    positions. Every file is written atomically. Returns the path of ``report.md``.
+    positions. ``sections`` are Markdown blocks placed after the notes; ``extra`` is
+    merged into ``report.json``, which also holds :func:`summary_schema` (``methods``,
+    ``per_condition``) and the full ``results``. Every file is written atomically.
+    Returns the path of ``report.md``.
     """
     if not results:
         raise SemlocInputError(f"{out_dir}: no results to report")
@@ -159,6 +189,8 @@ def write_report(
         plot_curves(top1, out_dir / TOP1_D_PNG, "D (metres)", "Top-1 recall@D")
     report = {
         "title": title,
+        **_plain(dict(extra or {})),
+        **_plain(summary_schema(results)),
         "notes": notes,
         "images": links,
         "plots": plots,
@@ -166,5 +198,5 @@ def write_report(
     }
     write_json_atomic(out_dir / "report.json", report)
     md_path = out_dir / "report.md"
-    write_text_atomic(md_path, _markdown(title, panels, plots, links, notes))
+    write_text_atomic(md_path, _markdown(title, panels, plots, links, notes, sections))
     return md_path

@@ -21,7 +21,7 @@ import torch
 from albumentations.pytorch import ToTensorV2
 from torch.utils.data import Dataset
 
-from semloc.data.images import load_label, load_rgb
+from semloc.data.images import load_label, load_rgb, mirrored_key
 from semloc.data.palette import VOID, colorize
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
@@ -46,9 +46,10 @@ def build_transform(
     return A.Compose(steps)
 
 
-def mask_path(mask_dir: Path, image_path: str) -> Path:
-    """Where a predicted label map of ``image_path`` lives under ``mask_dir``."""
-    return mask_dir / Path(image_path).with_suffix(".png")
+def mask_path(mask_dir: Path, image_path: str, root: Path | None = None) -> Path:
+    """Where a predicted label map of ``image_path`` (a path of a table with folder
+    ``root``) lives under ``mask_dir``: the layout ``semloc segment predict`` writes."""
+    return mask_dir / mirrored_key(image_path, root)
 
 
 class GeoImageDataset(Dataset):
@@ -82,7 +83,7 @@ class GeoImageDataset(Dataset):
         if self.modality == "rgb":
             return load_rgb(self.table.resolve(row["path"]))
         if self.mask_dir is not None:
-            return colorize(load_label(mask_path(self.mask_dir, row["path"])))
+            return colorize(load_label(mask_path(self.mask_dir, row["path"], self.table.root)))
         return colorize(load_label(self.table.resolve(row["label_path"])))
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor | int]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
@@ -35,3 +35,18 @@ def load_label(path: str | Path) -> np.ndarray:
             f"{path}: label map must be a single-channel image of class ids, got mode {img.mode}"
         )
     return np.asarray(img).astype(np.uint8)
+
+
+def mirrored_key(path: str | Path, root: Path | None) -> PurePosixPath:
+    """Where an output derived from image ``path`` lives relative to an output folder.
+
+    The path with suffix ``.png``, as a relative POSIX path: relative paths are kept;
+    absolute ones are taken relative to ``root`` when under it, else relative to the
+    filesystem root, so that the key never escapes the output folder. Both the writers
+    of per-image outputs (predicted masks) and their readers use it, so they agree.
+    """
+    p = Path(path)
+    if p.is_absolute():
+        under_root = root is not None and p.is_relative_to(root.resolve())
+        p = p.relative_to(root.resolve()) if under_root else p.relative_to(p.anchor)
+    return PurePosixPath(p.as_posix()).with_suffix(".png")

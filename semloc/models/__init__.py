@@ -8,6 +8,7 @@ from semloc.models.backbones import BACKBONES, Backbone, build_backbone
 from semloc.models.netvlad import (
     NetVLAD,
     PlaceRecognitionNet,
+    build_place_recognition_net,
     kmeans_centroids,
     sample_local_features,
     soft_assignment_alpha,
@@ -21,6 +22,7 @@ __all__ = [
     "PCAProjection",
     "PlaceRecognitionNet",
     "build_backbone",
+    "build_place_recognition_net",
     "fit_pca",
     "kmeans_centroids",
     "sample_local_features",

@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from semloc.errors import SemlocInputError
 from semloc.models._inference import batch_images, evaluation_mode
+from semloc.models.backbones import build_backbone
 from semloc.models.pca import PCAProjection
 
 SECOND_NEAREST_WEIGHT = 0.01  # at init, the 2nd-nearest centroid gets 1/100 of the nearest's weight
@@ -210,3 +211,25 @@ class PlaceRecognitionNet(nn.Module):
                 "(sample_local_features -> kmeans_centroids -> NetVLAD.initialise) "
                 "or set allow_uninitialised"
             )
+
+
+def build_place_recognition_net(
+    backbone: str,
+    pretrained: str | None = None,
+    trainable_from: str | None = None,
+    num_clusters: int = 64,
+    pca_dim: int | None = None,
+    pca_whiten: bool = True,
+    normalize_input: bool = True,
+) -> PlaceRecognitionNet:
+    """Backbone ``backbone`` (:func:`~semloc.models.backbones.build_backbone`) + NetVLAD with
+    ``num_clusters`` clusters + an (unfitted) ``pca_dim`` projection when given.
+
+    The one constructor of the network, shared by training
+    (:class:`~semloc.tasks.place_recognition.PlaceRecognitionModule`) and by zoo bundles,
+    which rebuild it from these arguments and then load its weights.
+    """
+    features = build_backbone(backbone, pretrained, trainable_from)
+    netvlad = NetVLAD(num_clusters, dim=features.out_channels, normalize_input=normalize_input)
+    projection = PCAProjection(netvlad.output_dim, pca_dim, pca_whiten) if pca_dim else None
+    return PlaceRecognitionNet(features, netvlad, projection)

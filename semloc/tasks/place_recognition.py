@@ -22,10 +22,7 @@ from semloc.io import write_with_atomic
 from semloc.losses import triplet_ranking_loss
 from semloc.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
 from semloc.models import (
-    NetVLAD,
-    PCAProjection,
-    PlaceRecognitionNet,
-    build_backbone,
+    build_place_recognition_net,
     fit_pca,
     kmeans_centroids,
     sample_local_features,
@@ -87,10 +84,9 @@ class PlaceRecognitionModule(RetrievalTask):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        features = build_backbone(backbone, pretrained, trainable_from)
-        netvlad = NetVLAD(num_clusters, dim=features.out_channels)
-        projection = PCAProjection(netvlad.output_dim, pca_dim, pca_whiten) if pca_dim else None
-        self.net = PlaceRecognitionNet(features, netvlad, projection)
+        self.net = build_place_recognition_net(
+            backbone, pretrained, trainable_from, num_clusters, pca_dim, pca_whiten
+        )
         self.miner: HardNegativeMiner | None = None
         self._pending_miner_state: dict | None = None
 

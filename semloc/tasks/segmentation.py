@@ -69,6 +69,8 @@ class SegmentationModule(RetrievalTask):
             balancing), None for uniform.
         descriptor_grids: the class-ratio pyramid of :meth:`embed` (Eq. 3.1).
         log_images: images per validation epoch shown in TensorBoard (0: none).
+        encoder_depth, decoder_channels: network size (5 and 256: smp's DeepLabV3+;
+            4 and 64: the small demo segmenter of ``zoo/``).
     """
 
     def __init__(
@@ -84,6 +86,8 @@ class SegmentationModule(RetrievalTask):
         class_weights: Sequence[float] | None = None,
         descriptor_grids: Sequence[int] = (1, 2),
         log_images: int = 4,
+        encoder_depth: int = 5,
+        decoder_channels: int = 256,
     ) -> None:
         super().__init__()
         if optimizer not in ("adamw", "sgd"):
@@ -95,7 +99,9 @@ class SegmentationModule(RetrievalTask):
                 f"class_weights has {len(class_weights)} values for {num_classes} classes"
             )
         self.save_hyperparameters()
-        self.net = build_deeplabv3plus(encoder, encoder_weights, num_classes)
+        self.net = build_deeplabv3plus(
+            encoder, encoder_weights, num_classes, encoder_depth, decoder_channels
+        )
         weights = torch.tensor(class_weights, dtype=torch.float32) if class_weights else None
         self.register_buffer("class_weights", weights, persistent=False)
         self.metrics = nn.ModuleDict({s: _metrics(num_classes) for s in EVAL_SPLITS})

@@ -9,13 +9,14 @@ from writing into a folder that belongs to something else (a dataset, another st
 from __future__ import annotations
 
 import json
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from PIL import Image
 
+from semloc.data.images import mirrored_key
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic, write_with_atomic
@@ -65,19 +66,10 @@ def table_id(table: GeoImageTable) -> str:
 
 
 def output_keys(table: GeoImageTable) -> list[str]:
-    """Each row's image path as a relative POSIX path with suffix ``.png``, to mirror under
-    an output folder.
-
-    Relative paths are kept; absolute ones are taken relative to the table root when
-    under it, else relative to the filesystem root, so that keys never escape ``out``.
-    """
-    root = table.root.resolve() if table.root is not None else None
+    """Each row's :func:`~semloc.data.images.mirrored_key`, to mirror under an output folder."""
     keys = []
     for path in table.df["path"]:
-        p = Path(path)
-        if p.is_absolute():
-            p = p.relative_to(root) if root and p.is_relative_to(root) else p.relative_to(p.anchor)
-        key = PurePosixPath(p.as_posix()).with_suffix(".png")
+        key = mirrored_key(path, table.root)
         if ".." in key.parts:
             raise SemlocInputError(f"{table.source}: image path {path!r} leaves the dataset folder")
         keys.append(key.as_posix())

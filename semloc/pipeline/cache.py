@@ -1,0 +1,79 @@
+"""Stage records: when a stage may be skipped, when it resumes, when it starts over.
+
+Every stage works in its own folder ``<out>/<stage>/``. Its *key* hashes the config
+it reads and the records of the stages it reads from, so a change anywhere upstream
+(a setting, a forced rerun) reaches every stage downstream. Three files say where a
+stage stands:
+
+- ``stage.json`` (written atomically when the stage finished): the key, the outputs,
+  the wall time and a digest of all that (with the finishing time, so that a rerun
+  upstream always changes the keys downstream). Same key → the stage is skipped.
+- ``pending.json`` (written when the stage starts): the key of the run in progress.
+  A stage with the same pending key resumes in its folder (its own resumable steps
+  skip finished work: frames, masks, epochs, descriptor chunks); a stage whose
+  folder belongs to another key is emptied first, so stale partial results are
+  never mixed into a new run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from semloc.io import write_json_atomic
+
+RECORD = "stage.json"
+PENDING = "pending.json"
+
+
+def stage_key(name: str, settings: Any, upstream: list[dict]) -> str:
+    """Hash of a stage's name, settings and the upstream records it depends on."""
+    payload = json.dumps(
+        {"stage": name, "settings": settings, "upstream": [r["digest"] for r in upstream]},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def _read(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def finished_record(folder: Path, key: str) -> dict | None:
+    """The record of ``folder``'s stage if it finished with ``key``, else None."""
+    record = _read(folder / RECORD)
+    return record if record is not None and record.get("key") == key else None
+
+
+def start(folder: Path, key: str, fresh: bool) -> bool:
+    """Prepare ``folder`` for a run with ``key``; returns True when it resumes a partial run.
+
+    ``fresh`` (``--force``) or a folder left by another key empties the folder first.
+    """
+    pending = _read(folder / PENDING)
+    resumes = not fresh and pending is not None and pending.get("key") == key
+    if not resumes and folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / RECORD).unlink(missing_ok=True)
+    write_json_atomic(folder / PENDING, {"key": key})
+    return resumes
+
+
+def finish(folder: Path, key: str, outputs: dict, seconds: float) -> dict:
+    """Write the stage's record (atomically) and drop its pending marker; returns the record."""
+    finished = datetime.now(UTC).isoformat(timespec="seconds")
+    body = {"key": key, "outputs": outputs, "seconds": round(seconds, 2), "finished": finished}
+    digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
+    record = {**body, "digest": digest}
+    write_json_atomic(folder / RECORD, record)
+    (folder / PENDING).unlink(missing_ok=True)
+    return record

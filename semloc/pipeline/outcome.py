@@ -1,0 +1,140 @@
+"""The pipeline's report: every method on the test split, the hybrids' gains, W curves, galleries.
+
+``report.json`` keeps the stable schema ``{"split": "test", "w_selected": W,
+"methods": {name: {"recall@n": {...}, "top1_recall@d": {...}}}, "per_condition":
+{condition: {"methods": {...}}}}`` (plus ``gains``, ``hybrids`` and the full curves).
+A hybrid's gain is given in points (hundredths) of Recall@1 and Top-1 recall@5 m over
+the better of its two inputs and over the best single method, as the thesis states
+its headline (Section 4.6).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from semloc.data.table import GeoImageTable
+from semloc.gallery import disagreements, plot_gallery, top1_correct
+from semloc.hybrid import plot_w_ablation
+from semloc.metrics import evaluate
+from semloc.pipeline.config import SINGLE_METHODS
+from semloc.pipeline.methods import load_results, split_tables
+from semloc.report import MISSING, summary_schema, write_report
+
+HEADLINE = (("recall@n", "1", "Recall@1"), ("top1_recall@d", "5", "Top-1 recall@5m"))
+
+
+def _points(summary: Mapping[str, Mapping], method: str, group: str, key: str) -> float | None:
+    value = summary.get(method, {}).get(group, {}).get(key)
+    return None if value is None else 100.0 * value
+
+
+def hybrid_gains(methods: Mapping[str, Mapping], name: str, inputs: list[str]) -> dict:
+    """Points gained by hybrid ``name`` over its best input and over the best single method."""
+    singles = [m for m in SINGLE_METHODS if m in methods]
+    gains = {}
+    for group, key, label in HEADLINE:
+        value = _points(methods, name, group, key)
+        if value is None:
+            continue
+        for over, pool in (("inputs", inputs), ("best_single", singles)):
+            scored = {m: _points(methods, m, group, key) for m in pool}
+            best = max((m for m in scored if scored[m] is not None), key=scored.get)
+            gains[f"{label} over {over}"] = {"over": best, "points": round(value - scored[best], 2)}
+    return gains
+
+
+def _gains_section(schema: Mapping, hybrids: Mapping[str, Mapping]) -> tuple[dict, str]:
+    """The gains (overall and per condition) as JSON and as a Markdown table."""
+    panels = {"all": schema["methods"]} | {
+        cond: entry["methods"] for cond, entry in schema["per_condition"].items()
+    }
+    gains = {
+        name: {panel: hybrid_gains(methods, name, h["inputs"]) for panel, methods in panels.items()}
+        for name, h in hybrids.items()
+    }
+    labels = [label for _, _, label in HEADLINE]
+    header = [f"{label} vs {over}" for over in ("better input", "best single") for label in labels]
+    lines = [
+        "## Gains of the hybrids (points, test split)",
+        "",
+        "| Hybrid | Queries | " + " | ".join(header) + " |",
+        "|---" * (2 + len(header)) + "|",
+    ]
+    for name, by_panel in gains.items():
+        for panel, g in by_panel.items():
+            cells = [
+                g.get(f"{label} over {over}")
+                for over in ("inputs", "best_single")
+                for label in labels
+            ]
+            text = [MISSING if c is None else f"{c['points']:+.1f} ({c['over']})" for c in cells]
+            lines.append(f"| {name} | {panel} | " + " | ".join(text) + " |")
+    return gains, "\n".join(lines)
+
+
+def _galleries(
+    table: GeoImageTable,
+    ranked: Mapping,
+    hybrids: Mapping[str, Mapping],
+    out: Path,
+    radius_m: float,
+    rows: int,
+) -> dict[str, Path]:
+    """Per hybrid: queries its LD input fails and it gets right, and the reverse."""
+    database, queries = split_tables(table, "test")
+    images = {}
+    for name, h in hybrids.items():
+        ld = h["inputs"][0]
+        pair = {ld: ranked[ld].indices, name: ranked[name].indices}
+        correct = {m: top1_correct(r, queries, database, radius_m) for m, r in pair.items()}
+        for fails, wins in ((ld, name), (name, ld)):
+            picks = disagreements(correct[fails], correct[wins], rows)
+            target = out / "galleries" / f"{fails}_fails_{wins}_succeeds.png"
+            title = f"{fails} fails, {wins} succeeds ({len(picks)} shown)"
+            plot_gallery(picks, queries, database, pair, correct, target, title)
+            images[f"{fails} fails, {wins} succeeds"] = target
+    return images
+
+
+def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Path) -> Path:
+    """Score every method's saved test lists and write ``out/report.{md,json}`` with figures."""
+    ev = cfg["evaluation"]
+    table = GeoImageTable.load(outputs["masks"]["table"])
+    database, queries = split_tables(table, "test")
+    ranked = load_results(Path(outputs["search"]["results"]) / "test")
+    hybrids = outputs["search"]["hybrids"]
+    order = [m for m in (*SINGLE_METHODS, *hybrids) if m in ranked]
+    results = {
+        m: evaluate(ranked[m].indices, queries, database, radius_m=ev["radius_m"]) for m in order
+    }
+    images = {}
+    for name, h in hybrids.items():
+        target = out / f"w_ablation_{name}.png"
+        plot_w_ablation({float(w): c for w, c in h["curve"].items()}, target, chosen_w=h["w"])
+        images[f"W ablation of {name} (val)"] = target
+    images |= _galleries(table, ranked, hybrids, out, ev["radius_m"], ev["gallery_rows"])
+    schema = summary_schema(results)
+    gains, gains_md = _gains_section(schema, hybrids)
+    primary = "hybrid_dl" if "hybrid_dl" in hybrids else next(iter(hybrids), None)
+    notes = [
+        f"Test split of {outputs['masks']['table']}: {len(queries)} queries against "
+        f"{len(database)} database images; a positive lies within {ev['radius_m']:g} m.",
+        *(
+            f"{name} = Eq. 3.6 of {h['inputs'][0]} (LD) and {h['inputs'][1]} (SD), "
+            f"W = {h['w']:g} chosen on the validation split (Recall@1), never on test."
+            for name, h in hybrids.items()
+        ),
+        "sd_handcrafted is Eq. 3.1 on the retrained segmenter's masks; hybrid_fl is FusionNet "
+        "on [sd_netvlad ‖ ld_netvlad] (Section 3.5.2).",
+    ]
+    extra = {
+        "split": "test",
+        "w_selected": None if primary is None else hybrids[primary]["w"],
+        "hybrids": {n: {"inputs": h["inputs"], "w": h["w"]} for n, h in hybrids.items()},
+        "gains": gains,
+    }
+    title = f"semloc pipeline report ({out.resolve().name})"
+    return write_report(
+        results, out, title, images=images, notes=notes, sections=[gains_md], extra=extra
+    )

@@ -1,0 +1,265 @@
+"""The pipeline's stages, in order; each reads the outputs of earlier ones and returns its own.
+
+data → split → teacher (segmentation pretrained on the labelled source) →
+pseudo_labels (teacher masks of the query traversals, best ones selected and removed
+from the localization table, Section 3.2) → retrain (DeepLabV3+ Retrained-1) → masks
+(retrained masks of every image) → ld_netvlad, sd_netvlad (Section 3.4) → stores
+(descriptors of every image) → fusion (Hybrid-VL_FL, Section 3.5.2) → search (every
+method's top lists on val and test; W of each Eq. 3.6 hybrid chosen on val) → report.
+
+A stage holds no method logic: it calls the library function or the ``semloc fit``
+config that does the work (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from semloc.data.table import GeoImageTable
+from semloc.io import write_json_atomic
+from semloc.pipeline.training import fit
+
+Outputs = dict[str, Any]
+
+
+@dataclass
+class Context:
+    """What a running stage sees: the config, its folder and the finished stages' outputs."""
+
+    cfg: dict
+    out: Path
+    folder: Path
+    outputs: dict[str, Outputs]
+    progress: bool = True
+
+    def localization(self) -> str:
+        """The table that every localization stage reads (picks of the pseudo-labels removed)."""
+        return self.outputs["pseudo_labels"]["localization"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A named step: the stages it reads, the config it depends on, and what it does."""
+
+    name: str
+    inputs: tuple[str, ...]
+    settings: Callable[[dict], Any]
+    run: Callable[[Context], Outputs]
+
+
+def _data(ctx: Context) -> Outputs:
+    data = ctx.cfg["data"]
+    if data["synthtown"] is not None:
+        from semloc.data.synthtown import generate
+
+        root = ctx.folder / f"synthtown-{data['synthtown']}-seed{data['seed']}"
+        generate(data["synthtown"], root, seed=data["seed"], progress=ctx.progress)
+        return {"root": str(root), "format": None}
+    from semloc.data.readers import read_dataset
+
+    read_dataset(data["path"], format=data["format"])  # validates before any training
+    return {"root": data["path"], "format": data["format"]}
+
+
+def _split(ctx: Context) -> Outputs:
+    from semloc.data.readers import read_dataset
+    from semloc.data.splits import assign_geographic_splits, split_summary
+    from semloc.weak._common import absolute, rebuilt
+
+    data, source = ctx.cfg["data"], ctx.outputs["data"]
+    table = read_dataset(source["root"], format=source["format"])
+    if data["query_traversals"]:
+        keep = (table.df["role"] == "database") | table.df["traversal"].isin(
+            data["query_traversals"]
+        )
+        table = table.subset(keep.to_numpy())
+    if data["resplit"] or (table.df["split"] == "").any():
+        table = assign_geographic_splits(
+            table, gap_m=data["split_gap_m"], variant=data["split_variant"]
+        )
+    table = rebuilt(
+        table, ctx.folder, absolute(table, "path"), label_path=absolute(table, "label_path")
+    )
+    table.save(ctx.folder / "manifest.csv")
+    write_json_atomic(ctx.folder / "split_summary.json", split_summary(table))
+    return {"table": str(ctx.folder)}
+
+
+def _source_folder(ctx: Context) -> str:
+    source = Path(ctx.cfg["segmentation"]["source"])
+    return str(source if source.is_absolute() else Path(ctx.outputs["data"]["root"]) / source)
+
+
+def _teacher(ctx: Context) -> Outputs:
+    section = ctx.cfg["segmentation"]["teacher"]
+    overrides = {"data": {"root": _source_folder(ctx), "generate": None}}
+    return {"ckpt": str(fit(section, ctx.folder, overrides))}
+
+
+def _query_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
+    chosen = ctx.cfg["segmentation"]["query_traversals"]
+    return chosen or sorted(table.df.loc[table.df["role"] == "query", "traversal"].unique())
+
+
+def _pseudo_labels(ctx: Context) -> Outputs:
+    from semloc.weak import predict_masks, select_pseudo_labels
+
+    seg = ctx.cfg["segmentation"]
+    table = GeoImageTable.load(ctx.outputs["split"]["table"])
+    predicted, selected = ctx.folder / "predicted", ctx.folder / "selected"
+    predict_masks(
+        ctx.outputs["teacher"]["ckpt"],
+        table,
+        predicted,
+        traversals=_query_traversals(ctx, table),
+        image_size=seg["image_size"],
+        progress=ctx.progress,
+    )
+    select_pseudo_labels(
+        predicted,
+        selected,
+        per_traversal=seg["per_traversal"],
+        traversals=_query_traversals(ctx, table),
+    )
+    return {"training": str(selected), "localization": str(selected / "localization")}
+
+
+def _retrain(ctx: Context) -> Outputs:
+    section = ctx.cfg["segmentation"]["retrain"]
+    overrides = {"data": {"root": ctx.outputs["pseudo_labels"]["training"], "generate": None}}
+    return {"ckpt": str(fit(section, ctx.folder, overrides))}
+
+
+def _masks(ctx: Context) -> Outputs:
+    from semloc.weak import predict_masks
+
+    predicted = ctx.folder / "predicted"
+    predict_masks(
+        ctx.outputs["retrain"]["ckpt"],
+        ctx.localization(),
+        predicted,
+        image_size=ctx.cfg["segmentation"]["image_size"],
+        progress=ctx.progress,
+    )
+    return {"table": str(predicted), "mask_dir": str(predicted / "labels")}
+
+
+def _netvlad(part: str) -> Callable[[Context], Outputs]:
+    def run(ctx: Context) -> Outputs:
+        data: dict[str, Any] = {"root": ctx.localization(), "generate": None}
+        if part == "sd":
+            data["mask_dir"] = ctx.outputs["masks"]["mask_dir"]
+        overrides = {
+            "data": data,
+            "model": {"init_args": {"centroids_cache": str(ctx.folder / "centroids.pt")}},
+        }
+        return {"ckpt": str(fit(ctx.cfg["netvlad"][part], ctx.folder, overrides))}
+
+    return run
+
+
+def _stores(ctx: Context) -> Outputs:
+    from semloc.extract import extract_store
+
+    batch = ctx.cfg["evaluation"]["batch_size"]
+    out = {}
+    for part in ("ld", "sd"):
+        ckpt = ctx.outputs[f"{part}_netvlad"]["ckpt"]
+        extract_store(ckpt, ctx.localization(), ctx.folder / part, batch_size=batch)
+        out[part] = str(ctx.folder / part)
+    return out
+
+
+def _fusion(ctx: Context) -> Outputs:
+    stores = ctx.outputs["stores"]
+    overrides = {
+        "data": {
+            "root": ctx.localization(),
+            "generate": None,
+            "descriptor_stores": [stores["sd"], stores["ld"]],
+        }
+    }
+    return {"ckpt": str(fit(ctx.cfg["fusion"], ctx.folder, overrides))}
+
+
+def _search(ctx: Context) -> Outputs:
+    from semloc.hybrid import select_w
+    from semloc.pipeline.methods import fused, save_results, search_split, split_tables, top
+
+    ev = ctx.cfg["evaluation"]
+    table = GeoImageTable.load(ctx.outputs["masks"]["table"])  # label_path: predicted masks
+    results = {
+        split: search_split(table, split, ctx.outputs, ctx.cfg["keypoint"], ev["batch_size"])
+        for split in ("val", "test")
+    }
+    db_val, q_val = split_tables(table, "val")
+    ks = {split: min(ev["k"], len(split_tables(table, split)[0])) for split in results}
+    hybrids = {}
+    for name, (ld, sd) in ctx.cfg["hybrid"]["pairs"].items():
+        val, k = results["val"], ks["val"]
+        w, curve = select_w(
+            top(val[sd], k), top(val[ld], k), q_val, db_val, radius_m=ev["radius_m"]
+        )
+        hybrids[name] = {"inputs": [ld, sd], "w": w, "curve": {str(x): c for x, c in curve.items()}}
+        for split, found in results.items():
+            found[name] = fused(found, [ld, sd], w, ks[split])
+    for split, found in results.items():
+        save_results(found, ctx.folder / split)
+    write_json_atomic(ctx.folder / "hybrids.json", hybrids)
+    return {"results": str(ctx.folder), "hybrids": hybrids}
+
+
+def _report(ctx: Context) -> Outputs:
+    from semloc.pipeline.outcome import write_pipeline_report
+
+    report = write_pipeline_report(ctx.cfg, ctx.outputs, ctx.out)
+    return {"report": str(report)}
+
+
+def _section(*path: str) -> Callable[[dict], Any]:
+    """The part of the config at ``path`` (a stage's settings)."""
+
+    def pick(cfg: dict) -> Any:
+        for key in path:
+            cfg = cfg[key]
+        return cfg
+
+    return pick
+
+
+def _segmentation_settings(part: str) -> Callable[[dict], Any]:
+    def pick(cfg: dict) -> Any:
+        seg = cfg["segmentation"]
+        return {"fit": seg[part], "source": seg["source"], "image_size": seg["image_size"]}
+
+    return pick
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("data", (), _section("data"), _data),
+    Stage("split", ("data",), _section("data"), _split),
+    Stage("teacher", ("data",), _segmentation_settings("teacher"), _teacher),
+    Stage("pseudo_labels", ("split", "teacher"), _section("segmentation"), _pseudo_labels),
+    Stage("retrain", ("pseudo_labels",), _segmentation_settings("retrain"), _retrain),
+    Stage("masks", ("pseudo_labels", "retrain"), _section("segmentation", "image_size"), _masks),
+    Stage("ld_netvlad", ("pseudo_labels",), _section("netvlad", "ld"), _netvlad("ld")),
+    Stage("sd_netvlad", ("pseudo_labels", "masks"), _section("netvlad", "sd"), _netvlad("sd")),
+    Stage(
+        "stores",
+        ("pseudo_labels", "ld_netvlad", "sd_netvlad"),
+        _section("evaluation", "batch_size"),
+        _stores,
+    ),
+    Stage("fusion", ("pseudo_labels", "stores"), _section("fusion"), _fusion),
+    Stage(
+        "search",
+        ("masks", "stores", "fusion"),
+        lambda cfg: {k: cfg[k] for k in ("keypoint", "hybrid", "evaluation")},
+        _search,
+    ),
+    Stage("report", ("masks", "search"), _section("evaluation"), _report),
+)
+STAGE_NAMES = tuple(stage.name for stage in STAGES)

@@ -1,0 +1,127 @@
+"""The allow-list of networks a zoo bundle may contain, and how each is rebuilt.
+
+``model.yaml`` names its network by one of the keys of :data:`ARCHITECTURES` and
+gives the keyword arguments that rebuild it; the weights are then loaded from the
+bundle's safetensors file. A bundle can name nothing else: no import path is ever
+taken from a file, so loading a bundle cannot run code that came with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from semloc.errors import SemlocInputError
+from semloc.models.fusion import FusionNet
+from semloc.models.netvlad import PlaceRecognitionNet, build_place_recognition_net
+from semloc.models.segmentation import SegmentationNet, build_deeplabv3plus
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """One allow-listed network class.
+
+    ``build(**arguments)`` constructs it (no pretrained weights: the bundle holds them);
+    ``arguments(net)`` reads those keyword arguments back from a built network.
+    """
+
+    name: str
+    task: str
+    type: type[nn.Module]
+    build: Callable[..., nn.Module]
+    arguments: Callable[[Any], dict[str, Any]]
+
+
+def _place_recognition_arguments(net: PlaceRecognitionNet) -> dict[str, Any]:
+    projection = net.projection
+    return {
+        "backbone": net.backbone.name,
+        "num_clusters": net.netvlad.num_clusters,
+        "normalize_input": net.netvlad.normalize_input,
+        "pca_dim": None if projection is None else projection.d_out,
+        "pca_whiten": True if projection is None else projection.whiten,
+    }
+
+
+def _segmentation_arguments(net: SegmentationNet) -> dict[str, Any]:
+    return {
+        "encoder": net.encoder_name,
+        "num_classes": net.num_classes,
+        "encoder_depth": net.encoder_depth,
+        "decoder_channels": net.decoder_channels,
+    }
+
+
+def _build_segmentation(**arguments: Any) -> SegmentationNet:
+    return build_deeplabv3plus(encoder_weights=None, **arguments)
+
+
+def _fusion_arguments(net: FusionNet) -> dict[str, Any]:
+    conv1, pool, conv2, dropout = (net.features[i] for i in (0, 2, 3, 5))
+    return {
+        "in_dim": net.in_dim,
+        "conv1": [conv1.out_channels, conv1.kernel_size[0]],
+        "pool": [pool.kernel_size, pool.stride],
+        "conv2": [conv2.out_channels, conv2.kernel_size[0]],
+        "dropout": dropout.p,
+        "fc_hidden": net.head[0].out_features,
+        "out_dim": net.out_dim,
+    }
+
+
+def _build_fusion(conv1: list[int], pool: list[int], conv2: list[int], **rest: Any) -> FusionNet:
+    return FusionNet(conv1=tuple(conv1), pool=tuple(pool), conv2=tuple(conv2), **rest)
+
+
+ARCHITECTURES: dict[str, Architecture] = {
+    a.name: a
+    for a in (
+        Architecture(
+            "PlaceRecognitionNet",
+            "place_recognition",
+            PlaceRecognitionNet,
+            build_place_recognition_net,
+            _place_recognition_arguments,
+        ),
+        Architecture(
+            "SegmentationNet",
+            "segmentation",
+            SegmentationNet,
+            _build_segmentation,
+            _segmentation_arguments,
+        ),
+        Architecture("FusionNet", "fusion", FusionNet, _build_fusion, _fusion_arguments),
+    )
+}
+
+
+def architecture_of(net: nn.Module) -> Architecture:
+    """The allow-listed architecture of a built network, or a one-line error."""
+    for architecture in ARCHITECTURES.values():
+        if isinstance(net, architecture.type):
+            return architecture
+    raise SemlocInputError(
+        f"cannot export a {type(net).__name__}: zoo bundles hold one of "
+        f"{', '.join(ARCHITECTURES)}"
+    )
+
+
+def build_network(name: str, arguments: dict[str, Any], where: Path) -> nn.Module:
+    """Rebuild allow-listed network ``name`` from ``arguments`` (both read from ``where``)."""
+    if name not in ARCHITECTURES:
+        raise SemlocInputError(
+            f"{where}: class {name!r} is not a zoo network (allowed: {', '.join(ARCHITECTURES)}); "
+            "a bundle cannot name other code"
+        )
+    if not isinstance(arguments, dict):
+        raise SemlocInputError(f"{where}: 'architecture' must be a mapping of arguments")
+    try:
+        return ARCHITECTURES[name].build(**arguments)
+    except TypeError as exc:
+        raise SemlocInputError(f"{where}: bad architecture arguments for {name} ({exc})") from None
+    except SemlocInputError as exc:
+        raise SemlocInputError(f"{where}: {exc}") from None

@@ -1,0 +1,143 @@
+"""Zoo bundles on disk: written atomically, pinned by ``SHA256SUMS``, read without running code.
+
+A bundle is a folder (DESIGN.md, "Zoo bundle"). Its ``SHA256SUMS`` lists every other
+file in the ``sha256sum`` format (``<hex>  <relative path>``), so ``sha256sum -c
+SHA256SUMS`` checks it too. :func:`verify_bundle` runs before anything of a bundle is
+read: a changed, truncated or missing file is refused with a
+:class:`~semloc.errors.SemlocInputError` naming it. A model card pins the bundle as
+a whole by the sha256 of its ``SHA256SUMS`` (:func:`bundle_digest`).
+
+Only data formats are read (safetensors, ``yaml.safe_load``, JSON, ``.npy`` without
+pickles, faiss indexes, PNG/JPEG), never pickles or code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import yaml
+
+from semloc.errors import SemlocInputError
+from semloc.io import atomic_dir, write_text_atomic
+
+SUMS_FILE = "SHA256SUMS"
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes."""
+    with Path(path).open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def write_checksums(folder: Path) -> None:
+    """Write ``folder/SHA256SUMS`` over every other file below ``folder``, sorted by path."""
+    files = sorted(
+        p for p in folder.rglob("*") if p.is_file() and p.relative_to(folder) != Path(SUMS_FILE)
+    )
+    lines = [f"{sha256_file(p)}  {p.relative_to(folder).as_posix()}\n" for p in files]
+    write_text_atomic(folder / SUMS_FILE, "".join(lines))
+
+
+def read_checksums(folder: Path) -> dict[str, str]:
+    """``relative path -> sha256`` of a bundle's ``SHA256SUMS``; paths may not leave the bundle."""
+    sums = folder / SUMS_FILE
+    if not sums.is_file():
+        raise SemlocInputError(f"{sums}: not found: {folder} is not a zoo bundle")
+    entries: dict[str, str] = {}
+    for number, line in enumerate(sums.read_text(encoding="utf-8").splitlines(), 1):
+        digest, sep, name = line.partition("  ")
+        rel = PurePosixPath(name)
+        valid = len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)
+        if not sep or not valid or rel.is_absolute() or ".." in rel.parts or not name:
+            raise SemlocInputError(f"{sums}: line {number} is not '<sha256>  <relative path>'")
+        entries[name] = digest
+    return entries
+
+
+def verify_bundle(folder: str | os.PathLike, required: Iterable[str] = ()) -> dict[str, str]:
+    """Check every file listed in ``SHA256SUMS`` before the bundle is used.
+
+    ``required`` names files the caller will read: each must be listed, so that no
+    unchecked file is ever read. Raises :class:`SemlocInputError` naming the first
+    missing, changed or truncated file. Returns the checksums.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise SemlocInputError(f"{folder}: zoo bundle not found (expected a folder)")
+    sums = read_checksums(folder)
+    unlisted = [name for name in required if name not in sums]
+    if unlisted:
+        raise SemlocInputError(f"{folder / SUMS_FILE}: does not list {', '.join(unlisted)}")
+    for name, digest in sums.items():
+        path = folder / name
+        if not path.is_file():
+            raise SemlocInputError(f"{path}: missing from the bundle (listed in {SUMS_FILE})")
+        if sha256_file(path) != digest:
+            raise SemlocInputError(
+                f"{path}: checksum mismatch ({path.stat().st_size} bytes): the file was changed "
+                f"or truncated after export; refusing to load it (re-export or re-fetch)"
+            )
+    return sums
+
+
+def bundle_digest(folder: str | os.PathLike) -> str:
+    """The sha256 that pins a whole bundle: that of its ``SHA256SUMS`` file."""
+    return sha256_file(Path(folder) / SUMS_FILE)
+
+
+def bundle_size(folder: str | os.PathLike) -> int:
+    """Bytes of every file of a bundle, ``SHA256SUMS`` included."""
+    folder = Path(folder)
+    return sum((folder / name).stat().st_size for name in [*read_checksums(folder), SUMS_FILE])
+
+
+@contextmanager
+def writing_bundle(target: str | os.PathLike) -> Iterator[Path]:
+    """Yield an empty temporary folder; on success checksum it and rename it to ``target``.
+
+    An existing bundle at ``target`` is replaced; any other non-empty file or folder is
+    refused, so an export never deletes something that is not a bundle.
+    """
+    target = Path(target)
+    foreign = target.exists() and not (target / SUMS_FILE).is_file()
+    if foreign and (not target.is_dir() or any(target.iterdir())):
+        raise SemlocInputError(
+            f"{target}: exists and is not a zoo bundle; choose a new or empty folder"
+        )
+    with atomic_dir(target) as tmp:
+        yield tmp
+        write_checksums(tmp)
+
+
+def plain(obj: Any) -> Any:
+    """``obj`` as plain JSON data (tuples to lists, other objects to strings)."""
+    return json.loads(json.dumps(obj, default=str))
+
+
+def write_yaml(path: Path, obj: Any) -> None:
+    """Write plain data as YAML (key order kept)."""
+    write_text_atomic(path, yaml.safe_dump(plain(obj), sort_keys=False, allow_unicode=True))
+
+
+def read_yaml(path: Path, what: str, required: Iterable[str] = ()) -> dict[str, Any]:
+    """A YAML mapping with the ``required`` keys, read with ``yaml.safe_load`` (which builds
+    no objects), or a one-line error naming ``path``."""
+    if not path.is_file():
+        raise SemlocInputError(f"{path}: {what} not found")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        reason = " ".join(str(exc).split())
+        raise SemlocInputError(f"{path}: not a readable YAML {what} ({reason})") from None
+    if not isinstance(data, dict):
+        raise SemlocInputError(f"{path}: {what} must be a YAML mapping")
+    missing = [key for key in required if key not in data]
+    if missing:
+        raise SemlocInputError(f"{path}: {what} lacks {', '.join(missing)}")
+    return data

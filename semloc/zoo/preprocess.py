@@ -1,0 +1,101 @@
+"""Turning what a user hands a zoo model into its input batch, exactly as in training.
+
+Accepted images: a file path, a ``PIL.Image``, a ``uint8`` array ``(H, W, 3)`` (RGB or a
+colour-coded mask), ``(H, W)`` (a label map of class ids, colour-coded for a model on
+segmentations; grey for an RGB model) or ``(B, H, W, 3)``, a float tensor ``(3, H, W)`` /
+``(B, 3, H, W)`` in ``[0, 1]``, or a list of any of these. Arrays, images and files go
+through the training transform (:func:`semloc.data.datasets.build_transform`: resize,
+bilinear for photographs and nearest for masks, then scale to ``[0, 1]``); tensors are
+resized with ``torch.nn.functional.interpolate`` (same modes), which can differ from the
+training resize by a little interpolation rounding. The networks normalise their input
+themselves, so nothing else is applied.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+from torch import Tensor
+
+from semloc.data.datasets import build_transform
+from semloc.data.images import load_label, load_rgb
+from semloc.data.palette import colorize
+from semloc.errors import SemlocInputError
+
+ImageInput = str | os.PathLike | Image.Image | np.ndarray | Tensor | Sequence
+
+
+LABEL_MODES = ("L", "P", "I", "I;16")  # single-channel PIL modes: a map of class ids
+
+
+def _is_label_file(path: Path) -> bool:
+    try:
+        with Image.open(path) as img:
+            return img.mode in LABEL_MODES
+    except OSError:
+        return False  # load_rgb then names the unreadable file
+
+
+def image_arrays(images: ImageInput, modality: str) -> list[np.ndarray]:
+    """``images`` (anything but a tensor) as a list of ``(H, W, 3)`` uint8 arrays."""
+    if isinstance(images, str | os.PathLike):
+        path = Path(images)
+        if modality == "segmentation" and _is_label_file(path):
+            return [colorize(load_label(path))]
+        return [load_rgb(path)]
+    if isinstance(images, Image.Image):
+        if modality == "segmentation" and images.mode in LABEL_MODES:
+            return [colorize(np.asarray(images).astype(np.uint8))]
+        return [np.asarray(images.convert("RGB"))]
+    if isinstance(images, np.ndarray):
+        if images.ndim == 4:
+            return [a for image in images for a in image_arrays(image, modality)]
+        if images.dtype != np.uint8:
+            raise SemlocInputError(
+                f"image arrays must be uint8, got {images.dtype}: pass floats in [0, 1] as a "
+                "(B, 3, H, W) torch tensor"
+            )
+        if images.ndim == 2:
+            grey = np.repeat(images[:, :, None], 3, axis=2)
+            return [colorize(images) if modality == "segmentation" else grey]
+        if images.ndim == 3 and images.shape[2] == 3:
+            return [images]
+        raise SemlocInputError(f"expected an (H, W, 3) or (H, W) image array, got {images.shape}")
+    if isinstance(images, Sequence) and images:
+        return [a for image in images for a in image_arrays(image, modality)]
+    raise SemlocInputError(
+        f"cannot read images from a {type(images).__name__}: expected a path, a PIL image, "
+        "a uint8 array, a float tensor or a non-empty list of them"
+    )
+
+
+def image_batch(images: ImageInput, image_size: Sequence[int], modality: str) -> Tensor:
+    """A ``(B, 3, H, W)`` float batch in ``[0, 1]`` at ``image_size`` (H, W) for ``modality``."""
+    size = (int(image_size[0]), int(image_size[1]))
+    if isinstance(images, Tensor):
+        batch = images[None] if images.ndim == 3 else images
+        if batch.ndim != 4 or batch.shape[1] != 3:
+            raise SemlocInputError(f"expected (B, 3, H, W) images, got {tuple(images.shape)}")
+        batch = batch.float()
+        if tuple(batch.shape[-2:]) == size:
+            return batch
+        if modality == "segmentation":
+            return F.interpolate(batch, size=size, mode="nearest")
+        return F.interpolate(batch, size=size, mode="bilinear", align_corners=False)
+    transform = build_transform(size, modality=modality)
+    return torch.stack([transform(image=a)["image"] for a in image_arrays(images, modality)])
+
+
+def vector_batch(vectors: np.ndarray | Tensor, dim: int) -> Tensor:
+    """A ``(B, dim)`` float batch of descriptor vectors (the input of a fusion network)."""
+    batch = torch.as_tensor(np.asarray(vectors) if not isinstance(vectors, Tensor) else vectors)
+    batch = batch[None] if batch.ndim == 1 else batch
+    if batch.ndim != 2 or batch.shape[1] != dim:
+        raise SemlocInputError(f"expected (B, {dim}) descriptors, got {tuple(batch.shape)}")
+    return batch.float()
