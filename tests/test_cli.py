@@ -127,15 +127,3 @@ def test_segment_adjust_horizon_moves_source_city_to_target(tiny, tmp_path, caps
     after = table_horizon(GeoImageTable.load(out))
     assert abs(before - target) > 0.1  # the source city is pitched differently
     assert abs(after - target) < 0.03
-
-
-def test_demo_reports_baselines_and_their_hybrid(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--preset", "tiny"]) == 0
-    report = Path(capsys.readouterr().out.strip().removeprefix("report: "))
-    assert report == tmp_path / "report" / "report.md" and report.is_file()
-    results = json.loads((report.parent / "report.json").read_text())
-    text = json.dumps(results)
-    for method in ("thumbnail", "sd_handcrafted_gt", "hybrid_dl"):
-        assert method in text
-    assert (report.parent / "w_ablation_val.png").stat().st_size > 5000
-    assert "chosen on the validation split" in report.read_text()

@@ -278,3 +278,17 @@ def test_build_retrain2_unites_pseudo_and_adjusted_source(synthtown, predicted, 
     assert (src["split"] == "train").sum() == round(0.75 * len(source))
     reloaded = GeoImageTable.load(tmp_path / "retrain2")
     assert (reloaded.df["label_path"] != "").all() and set(reloaded.df["split"]) == {"train", "val"}
+
+
+def test_mask_path_mirrors_the_predicted_layout_for_absolute_paths(tmp_path):
+    from semloc.data.datasets import mask_path
+    from semloc.data.images import mirrored_key
+
+    root = tmp_path / "data"
+    masks = tmp_path / "masks"
+    assert mask_path(masks, "a/b.jpg") == masks / "a" / "b.png"
+    assert mask_path(masks, str(root / "a" / "b.jpg"), root) == masks / "a" / "b.png"
+    outside = tmp_path / "elsewhere" / "c.jpg"  # absolute, not under the table's folder
+    expected = masks / outside.relative_to(outside.anchor).with_suffix(".png")
+    assert mask_path(masks, str(outside), root) == expected
+    assert str(mirrored_key(outside, root)).startswith(str(outside.relative_to("/").parts[0]))

@@ -35,7 +35,9 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "split_variant": (int, 0),
     },
     "segmentation": {
-        "source": (str, REQUIRED),  # labelled source set: relative to the data folder, or a path
+        "source": (str, None),  # labelled source set, relative to the data folder ...
+        "source_path": (str, None),  # ... or a folder relative to the config (e.g. CamVid)
+        "horizon_adjusted_source": (bool, False),  # Retrained-2: + the source, horizon moved
         "query_traversals": (list, None),  # traversals to pseudo-label (all queries when None)
         "per_traversal": (int, 150),
         "image_size": (list, None),
@@ -125,6 +127,10 @@ def validate(raw: Mapping, folder: Path) -> dict:
     if data["path"] is not None:
         data["path"] = str((folder / data["path"]).resolve())
     seg = cfg["segmentation"]
+    if (seg["source"] is None) == (seg["source_path"] is None):
+        raise SemlocInputError("segmentation: give exactly one of source or source_path")
+    if seg["source_path"] is not None:
+        seg["source_path"] = str((folder / seg["source_path"]).resolve())
     for part in ("teacher", "retrain"):
         seg[part] = _training(f"segmentation.{part}", seg[part], folder)
     for part in ("ld", "sd"):
@@ -134,6 +140,31 @@ def validate(raw: Mapping, folder: Path) -> dict:
         raise SemlocInputError(f"keypoint.method: sift or orb, got {cfg['keypoint']['method']!r}")
     _check_hybrid(cfg["hybrid"]["pairs"])
     return cfg
+
+
+# where a config names a file or folder: (section path, field)
+PATH_FIELDS = (
+    (("data",), "path"),
+    (("segmentation",), "source_path"),
+    (("segmentation", "teacher"), "config"),
+    (("segmentation", "retrain"), "config"),
+    (("netvlad", "ld"), "config"),
+    (("netvlad", "sd"), "config"),
+    (("fusion",), "config"),
+)
+
+
+def _absolute_paths(raw: dict, folder: Path) -> dict:
+    """``raw`` (and its ``quick`` section) with relative path fields resolved from ``folder``,
+    so that a variant and its base each name files relative to themselves."""
+    for scope in (raw, raw.get("quick")):
+        for sections, field in PATH_FIELDS:
+            node = scope
+            for name in sections:
+                node = node.get(name) if isinstance(node, Mapping) else None
+            if isinstance(node, dict) and isinstance(node.get(field), str):
+                node[field] = str((folder / node[field]).resolve())
+    return raw
 
 
 def _read_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
@@ -149,7 +180,7 @@ def _read_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
         raise SemlocInputError(f"{path}: not valid YAML ({exc})") from None
     if not isinstance(raw, Mapping):
         raise SemlocInputError(f"{path}: expected a mapping of sections")
-    raw = dict(raw)
+    raw = _absolute_paths(copy.deepcopy(dict(raw)), path.parent)
     base = raw.pop("base", None)
     if base is None:
         return raw
@@ -162,8 +193,8 @@ def load_config(path: str | Path, quick: bool = False) -> dict:
     """Read and validate a pipeline config; ``quick`` merges its ``quick`` section first.
 
     ``base: other.yaml`` (relative to the file) makes a config a variant of another:
-    its sections are deep-merged over the base's. Relative paths inside any file of
-    the chain start at ``path``'s folder, so keep variants beside their base."""
+    its sections are deep-merged over the base's. Relative paths start at the folder
+    of the file that names them."""
     path = Path(path)
     raw = _read_raw(path)
     quick_section = raw.pop("quick", {}) or {}

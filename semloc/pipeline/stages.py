@@ -2,7 +2,8 @@
 
 data → split → teacher (segmentation pretrained on the labelled source) →
 pseudo_labels (teacher masks of the query traversals, best ones selected and removed
-from the localization table, Section 3.2) → retrain (DeepLabV3+ Retrained-1) → masks
+from the localization table, Section 3.2; optionally joined by the horizon-adjusted
+source set) → retrain (DeepLabV3+ Retrained-1, or Retrained-2) → masks
 (retrained masks of every image) → ld_netvlad, sd_netvlad (Section 3.4) → stores
 (descriptors of every image) → fusion (Hybrid-VL_FL, Section 3.5.2) → search (every
 method's top lists on val and test; W of each Eq. 3.6 hybrid chosen on val) → report.
@@ -89,8 +90,8 @@ def _split(ctx: Context) -> Outputs:
 
 
 def _source_folder(ctx: Context) -> str:
-    source = Path(ctx.cfg["segmentation"]["source"])
-    return str(source if source.is_absolute() else Path(ctx.outputs["data"]["root"]) / source)
+    seg = ctx.cfg["segmentation"]
+    return seg["source_path"] or str(Path(ctx.outputs["data"]["root"]) / seg["source"])
 
 
 def _teacher(ctx: Context) -> Outputs:
@@ -105,7 +106,13 @@ def _query_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
 
 
 def _pseudo_labels(ctx: Context) -> Outputs:
-    from semloc.weak import predict_masks, select_pseudo_labels
+    from semloc.weak import (
+        adjust_dataset,
+        build_retrain2,
+        predict_masks,
+        select_pseudo_labels,
+        table_horizon,
+    )
 
     seg = ctx.cfg["segmentation"]
     table = GeoImageTable.load(ctx.outputs["split"]["table"])
@@ -124,12 +131,34 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         per_traversal=seg["per_traversal"],
         traversals=_query_traversals(ctx, table),
     )
-    return {"training": str(selected), "localization": str(selected / "localization")}
+    localization = str(selected / "localization")
+    if not seg["horizon_adjusted_source"]:
+        return {"training": str(selected), "localization": localization}
+    # Retrained-2: add the labelled source, its horizon moved to the level the teacher's
+    # masks of the target images show (no target ground truth needed)
+    target = table_horizon(GeoImageTable.load(predicted), max_images=200)
+    adjusted = ctx.folder / "adjusted_source"
+    adjust_dataset(_source_folder(ctx), target, adjusted, progress=ctx.progress)
+    build_retrain2(selected, adjusted, ctx.folder / "retrain2")
+    return {"training": str(ctx.folder / "retrain2"), "localization": localization}
+
+
+def _on_table(root: str, **extra: Any) -> dict[str, Any]:
+    """``data`` overrides that make a fit read a table the pipeline wrote, as it is: its
+    manifest (no reader format), its split (no resplit), all of its rows."""
+    return {
+        "root": root,
+        "format": None,
+        "generate": None,
+        "resplit": False,
+        "query_traversals": None,
+        **extra,
+    }
 
 
 def _retrain(ctx: Context) -> Outputs:
     section = ctx.cfg["segmentation"]["retrain"]
-    overrides = {"data": {"root": ctx.outputs["pseudo_labels"]["training"], "generate": None}}
+    overrides = {"data": _on_table(ctx.outputs["pseudo_labels"]["training"])}
     return {"ckpt": str(fit(section, ctx.folder, overrides))}
 
 
@@ -149,7 +178,7 @@ def _masks(ctx: Context) -> Outputs:
 
 def _netvlad(part: str) -> Callable[[Context], Outputs]:
     def run(ctx: Context) -> Outputs:
-        data: dict[str, Any] = {"root": ctx.localization(), "generate": None}
+        data = _on_table(ctx.localization())
         if part == "sd":
             data["mask_dir"] = ctx.outputs["masks"]["mask_dir"]
         overrides = {
@@ -176,11 +205,7 @@ def _stores(ctx: Context) -> Outputs:
 def _fusion(ctx: Context) -> Outputs:
     stores = ctx.outputs["stores"]
     overrides = {
-        "data": {
-            "root": ctx.localization(),
-            "generate": None,
-            "descriptor_stores": [stores["sd"], stores["ld"]],
-        }
+        "data": _on_table(ctx.localization(), descriptor_stores=[stores["sd"], stores["ld"]])
     }
     return {"ckpt": str(fit(ctx.cfg["fusion"], ctx.folder, overrides))}
 
@@ -233,7 +258,7 @@ def _section(*path: str) -> Callable[[dict], Any]:
 def _segmentation_settings(part: str) -> Callable[[dict], Any]:
     def pick(cfg: dict) -> Any:
         seg = cfg["segmentation"]
-        return {"fit": seg[part], "source": seg["source"], "image_size": seg["image_size"]}
+        return {"fit": seg[part], "source": [seg["source"], seg["source_path"]]}
 
     return pick
 

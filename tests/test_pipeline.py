@@ -1,0 +1,280 @@
+"""The end-to-end pipeline: config validation, stage caching, the quick run and its report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from semloc.cli import main
+from semloc.data.table import GeoImageTable
+from semloc.errors import SemlocInputError
+from semloc.metrics import evaluate
+from semloc.pipeline import cache, run_pipeline
+from semloc.pipeline.config import load_config, validate
+from semloc.pipeline.methods import load_results, split_tables
+from semloc.pipeline.outcome import hybrid_gains
+from semloc.pipeline.stages import STAGE_NAMES
+from semloc.pipeline.training import dotted_arguments
+from semloc.report import compact_summary
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "configs" / "pipeline" / "synthtown.yaml"
+METHODS = ("ld_netvlad", "sd_netvlad", "sd_handcrafted", "ld_keypoint", "hybrid_dl", "hybrid_fl")
+
+
+# ------------------------------------------------------------------------------ config
+def _raw() -> dict:
+    return {
+        "data": {"synthtown": "tiny"},
+        "segmentation": {
+            "source": "source-city",
+            "teacher": {"config": "../segmentation/synthtown_source.yaml"},
+            "retrain": {"config": "../segmentation/synthtown_retrain1.yaml"},
+        },
+        "netvlad": {
+            "ld": {"config": "../netvlad/synthtown_rgb.yaml"},
+            "sd": {"config": "../netvlad/synthtown_seg.yaml"},
+        },
+        "fusion": {"config": "../fusion/synthtown.yaml"},
+    }
+
+
+def test_validate_fills_defaults_and_resolves_fit_configs():
+    cfg = validate(_raw(), CONFIG.parent)
+    assert cfg["evaluation"] == {"radius_m": 25.0, "k": 10, "gallery_rows": 6, "batch_size": 64}
+    assert cfg["netvlad"]["ld"]["config"] == str(REPO / "configs/netvlad/synthtown_rgb.yaml")
+    assert len(cfg["fusion"]["config_sha256"]) == 64
+    assert cfg["hybrid"]["pairs"] == {"hybrid_dl": ["ld_netvlad", "sd_netvlad"]}
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda r: r.update(extra={}), "extra: unknown section"),
+        (lambda r: r["netvlad"]["ld"].update(epochs=3), "netvlad.ld.epochs: unknown field"),
+        (lambda r: r["segmentation"].pop("teacher"), "segmentation.teacher: required field"),
+        (lambda r: r.update(evaluation={"k": "ten"}), "evaluation.k: expected int"),
+        (lambda r: r.update(evaluation={"k": True}), "evaluation.k: expected int"),
+        (lambda r: r["data"].update(path="/x"), "exactly one of data.synthtown"),
+        (lambda r: r["segmentation"].update(source_path="/x"), "exactly one of source"),
+        (lambda r: r["fusion"].update(config="nope.yaml"), "fusion.config:"),
+        (lambda r: r.update(hybrid={"pairs": {"h": ["ld_netvlad"]}}), "hybrid.pairs.h"),
+        (lambda r: r.update(hybrid={"pairs": {"ld_netvlad": []}}), "a single method"),
+        (lambda r: r.update(keypoint={"method": "surf"}), "keypoint.method"),
+    ],
+)
+def test_validate_names_the_bad_field(edit, message):
+    raw = _raw()
+    edit(raw)
+    with pytest.raises(SemlocInputError, match=message):
+        validate(raw, CONFIG.parent)
+
+
+def test_quick_and_base_are_merged(tmp_path):
+    assert load_config(CONFIG)["data"]["synthtown"] == "small"
+    quick = load_config(CONFIG, quick=True)
+    assert quick["data"]["synthtown"] == "tiny"
+    assert quick["netvlad"]["ld"]["overrides"]["trainer"] == {
+        "max_epochs": 1,
+        "limit_train_batches": 8,
+    }
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(f"base: {CONFIG}\nevaluation: {{gallery_rows: 2}}\n")
+    cfg = load_config(variant)  # the base's relative paths start at its own folder
+    assert cfg["evaluation"]["gallery_rows"] == 2 and cfg["data"]["synthtown"] == "small"
+    assert load_config(variant, quick=True)["evaluation"]["gallery_rows"] == 3  # quick wins
+    assert cfg["netvlad"]["sd"]["config"] == str(REPO / "configs/netvlad/synthtown_seg.yaml")
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    with pytest.raises(SemlocInputError, match="cycle"):
+        load_config(tmp_path / "a.yaml")
+
+
+@pytest.mark.parametrize("name", ["robotcar_seasons", "malaga_streetview", "synthtown_default"])
+def test_shipped_configs_validate(name):
+    cfg = load_config(REPO / "configs" / "pipeline" / f"{name}.yaml")
+    assert set(cfg["hybrid"]["pairs"]) >= {"hybrid_dl"}
+
+
+def test_dotted_arguments():
+    args = dotted_arguments(
+        {"trainer": {"max_epochs": 2, "logger": {"init_args": {"name": "tb"}}}, "x": None}
+    )
+    assert args == ["--trainer.max_epochs=2", "--trainer.logger.init_args.name=tb", "--x=null"]
+    assert dotted_arguments({"data": {"stores": ["a", "b"], "flag": False}}) == [
+        '--data.stores=["a", "b"]',
+        "--data.flag=false",
+    ]
+
+
+# ------------------------------------------------------------------------------- cache
+def test_stage_key_depends_on_settings_and_upstream():
+    up = {"digest": "aaa"}
+    key = cache.stage_key("s", {"k": 1}, [up])
+    assert key == cache.stage_key("s", {"k": 1}, [{"digest": "aaa"}])
+    assert key != cache.stage_key("s", {"k": 2}, [up])
+    assert key != cache.stage_key("s", {"k": 1}, [{"digest": "bbb"}])
+    assert key != cache.stage_key("t", {"k": 1}, [up])
+
+
+def test_start_resumes_same_key_and_empties_otherwise(tmp_path):
+    folder = tmp_path / "stage"
+    assert cache.start(folder, "k1", fresh=False) is False
+    (folder / "partial.bin").write_bytes(b"x")
+    assert cache.start(folder, "k1", fresh=False) is True  # interrupted run, same settings
+    assert (folder / "partial.bin").is_file()
+    assert cache.start(folder, "k2", fresh=False) is False  # other settings: start over
+    assert not (folder / "partial.bin").exists()
+    (folder / "partial.bin").write_bytes(b"x")
+    assert cache.start(folder, "k2", fresh=True) is False  # --force
+    assert not (folder / "partial.bin").exists()
+    record = cache.finish(folder, "k2", {"out": "x"}, 1.234)
+    assert not (folder / cache.PENDING).exists()
+    assert cache.finished_record(folder, "k2") == record
+    assert cache.finished_record(folder, "k1") is None
+    again = cache.finish(folder, "k2", {"out": "x"}, 1.5)
+    assert again["digest"] != record["digest"]  # a rerun changes every key downstream
+
+
+# ------------------------------------------------------------------------------- gains
+def test_hybrid_gains_in_points_over_inputs_and_best_single():
+    def m(r1: float, t5: float) -> dict:
+        return {"recall@n": {"1": r1}, "top1_recall@d": {"5": t5}}
+
+    methods = {
+        "ld_netvlad": m(0.70, 0.40),
+        "sd_netvlad": m(0.60, 0.45),
+        "ld_keypoint": m(0.80, 0.30),
+        "hybrid_dl": m(0.75, 0.50),
+    }
+    gains = hybrid_gains(methods, "hybrid_dl", ["ld_netvlad", "sd_netvlad"])
+    assert gains["Recall@1 over inputs"] == {"over": "ld_netvlad", "points": 5.0}
+    assert gains["Recall@1 over best_single"] == {"over": "ld_keypoint", "points": -5.0}
+    assert gains["Top-1 recall@5m over inputs"] == {"over": "sd_netvlad", "points": 5.0}
+    assert gains["Top-1 recall@5m over best_single"] == {"over": "sd_netvlad", "points": 5.0}
+
+
+def test_compact_summary_keeps_the_schema_numbers():
+    summary = {
+        "recall@N": {1: 0.5, 2: 0.6, 5: 0.7, 10: 0.9},
+        "top1_recall@D": {5: 0.1, 10: 0.2, 15: 0.25, 25: 0.4, 50: 0.8},
+    }
+    assert compact_summary(summary) == {
+        "recall@n": {"1": 0.5, "5": 0.7, "10": 0.9},
+        "top1_recall@d": {"5": 0.1, "10": 0.2, "25": 0.4, "50": 0.8},
+    }
+
+
+# ----------------------------------------------------------------------- the quick run
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("pipeline")
+    records = run_pipeline(CONFIG, out, quick=True, progress=False)
+    return out, records
+
+
+def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
+    out, records = quick_run
+    assert list(records) == list(STAGE_NAMES)
+    assert not any(r["skipped"] for r in records.values())
+    report = json.loads((out / "report.json").read_text())
+    assert report["split"] == "test"
+    hybrids = json.loads((out / "search" / "hybrids.json").read_text())
+    assert report["w_selected"] == hybrids["hybrid_dl"]["w"]
+    assert set(METHODS) <= set(report["methods"])
+    for scores in report["methods"].values():
+        assert set(scores["recall@n"]) == {"1", "5", "10"}
+        assert set(scores["top1_recall@d"]) == {"5", "10", "25", "50"}
+        assert all(0.0 <= v <= 1.0 for v in scores["recall@n"].values())
+        r = scores["recall@n"]
+        assert r["1"] <= r["5"] <= r["10"]
+    _, queries = split_tables(GeoImageTable.load(out / "masks" / "predicted"), "test")
+    assert set(report["per_condition"]) == set(queries.df["condition"])
+    assert "hybrid_dl" in report["gains"] and "all" in report["gains"]["hybrid_dl"]
+    markdown = (out / "report.md").read_text()
+    assert "Gains of the hybrids" in markdown and "Condition: night" in markdown
+    for png in ("recall_at_n.png", "top1_recall_at_d.png", "w_ablation_hybrid_dl.png"):
+        assert (out / png).stat().st_size > 1000
+    galleries = sorted(p.name for p in (out / "galleries").glob("*.png"))
+    assert "ld_netvlad_fails_hybrid_dl_succeeds.png" in galleries
+    assert "hybrid_dl_fails_ld_netvlad_succeeds.png" in galleries
+
+
+def test_report_numbers_are_the_saved_lists_scored(quick_run):
+    out, _ = quick_run
+    database, queries = split_tables(GeoImageTable.load(out / "masks" / "predicted"), "test")
+    ranked = load_results(out / "search" / "test")
+    report = json.loads((out / "report.json").read_text())
+    for method in METHODS:
+        scores = evaluate(ranked[method].indices, queries, database, radius_m=25.0)
+        assert report["methods"][method]["recall@n"]["1"] == pytest.approx(scores["recall@N"][1])
+        assert report["methods"][method]["top1_recall@d"]["25"] == pytest.approx(
+            scores["top1_recall@D"][25]
+        )
+    # the fused lists hold database rows of the test split, each at most once per query
+    fused = ranked["hybrid_dl"].indices
+    assert fused.max() < len(database)
+    assert all(len(set(row)) == len(row) for row in fused)
+    assert np.all(np.diff(ranked["hybrid_dl"].distances, axis=1) >= 0)
+
+
+def test_second_identical_call_skips_every_stage(quick_run, capsys):
+    out, _ = quick_run
+    assert main(["pipeline", "--config", str(CONFIG), "--quick", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"{len(STAGE_NAMES)} stages ({len(STAGE_NAMES)} unchanged and skipped)" in printed
+    assert f"report: {out / 'report.md'}" in printed
+
+
+def test_force_reruns_the_stage_and_what_reads_it(quick_run):
+    out, _ = quick_run
+    before = (out / "report.json").stat().st_mtime_ns
+    records = run_pipeline(CONFIG, out, quick=True, force=["search"], progress=False)
+    rerun = {name for name, r in records.items() if not r["skipped"]}
+    assert rerun == {"search", "report"}
+    assert (out / "report.json").stat().st_mtime_ns > before
+
+
+def test_a_changed_setting_reruns_only_the_stages_that_read_it(quick_run, tmp_path):
+    out, _ = quick_run
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(f"base: {CONFIG}\nquick: {{evaluation: {{gallery_rows: 2}}}}\n")
+    records = run_pipeline(variant, out, quick=True, progress=False)
+    assert {name for name, r in records.items() if not r["skipped"]} == {"search", "report"}
+
+
+def test_pipeline_cli_errors_are_one_line(tmp_path, capsys):
+    missing = tmp_path / "missing.yaml"
+    assert main(["pipeline", "--config", str(missing), "--out", str(tmp_path / "o")]) == 2
+    assert f"{missing}: pipeline config not found" in capsys.readouterr().err
+    code = main(["pipeline", "--config", str(CONFIG), "--out", str(tmp_path), "--force", "x"])
+    assert code == 2
+    assert "--force x: no such stage" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- gallery
+def test_gallery_picks_the_disagreements(synthtown_tiny, tmp_path):
+    from semloc.gallery import disagreements, plot_gallery, top1_correct
+    from semloc.geo import pairwise_haversine
+
+    table = GeoImageTable.load(synthtown_tiny)
+    database, queries = split_tables(table, "test")
+    # a method that always answers database row 0, and one that answers the true nearest
+    metres = pairwise_haversine(queries.latlon(), database.latlon())
+    nearest = metres.argmin(axis=1)[:, None]
+    constant = np.zeros_like(nearest)
+    right = top1_correct(nearest, queries, database, radius_m=25.0)
+    assert right.all()
+    wrong = top1_correct(constant, queries, database, radius_m=25.0)
+    assert np.array_equal(wrong, metres[:, 0] <= 25.0)
+    picks = disagreements(wrong, right, rows=3)
+    assert len(picks) == min(3, int((~wrong).sum())) and not wrong[picks].any()
+    assert len(disagreements(right, wrong, rows=3)) == 0
+    target = tmp_path / "g.png"
+    ranked = {"constant": constant, "nearest": nearest}
+    correct = {"constant": wrong, "nearest": right}
+    plot_gallery(picks, queries, database, ranked, correct, target, "constant fails")
+    assert target.stat().st_size > 5000
