@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -278,3 +279,10 @@ def test_gallery_picks_the_disagreements(synthtown_tiny, tmp_path):
     correct = {"constant": wrong, "nearest": right}
     plot_gallery(picks, queries, database, ranked, correct, target, "constant fails")
     assert target.stat().st_size > 5000
+
+
+def test_a_second_pipeline_in_the_same_folder_is_refused(tmp_path):
+    with cache.run_lock(tmp_path), pytest.raises(SemlocInputError, match=f"pid {os.getpid()}"):
+        run_pipeline(CONFIG, tmp_path, quick=True, progress=False)
+    with cache.run_lock(tmp_path):  # released: it can be taken again
+        pass

@@ -17,17 +17,45 @@ stage stands:
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 
 RECORD = "stage.json"
 PENDING = "pending.json"
+LOCK = "pipeline.lock"
+
+
+@contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Hold ``<out>/pipeline.lock`` for the run: a second pipeline in the same folder would
+    write the same stage folders at the same time, so it is refused. The lock is the
+    operating system's (``flock``), released even when the process is killed."""
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / LOCK).open("a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "?"
+            raise SemlocInputError(
+                f"{out}: another semloc pipeline (pid {holder}) is running in this folder"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        yield
 
 
 def stage_key(name: str, settings: Any, upstream: list[dict]) -> str:

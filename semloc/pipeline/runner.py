@@ -37,13 +37,20 @@ def run_pipeline(
     The config is validated completely before the first stage. A stage whose key (its
     settings and its inputs' records) matches its finished record is skipped;
     ``force`` names stages to rerun (``all`` for every one), and whatever reads from
-    a rerun stage reruns too. An interrupted run continues in the same folders.
+    a rerun stage reruns too. An interrupted run continues in the same folders; a
+    second run in the same folder at the same time is refused.
     """
     cfg = load_config(config, quick=quick)
     forced = _forced(force)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "pipeline_config.json", {"config": str(config), "quick": quick, **cfg})
+    with cache.run_lock(out):
+        return _run_stages(cfg, out, forced, {"config": str(config), "quick": quick}, progress)
+
+
+def _run_stages(
+    cfg: dict, out: Path, forced: set[str], invocation: dict, progress: bool
+) -> dict[str, dict]:
+    write_json_atomic(out / "pipeline_config.json", {**invocation, **cfg})
     console = Console(stderr=True)
     records: dict[str, dict] = {}
     for stage in STAGES:
