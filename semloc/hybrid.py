@@ -19,7 +19,7 @@ The weight ``W`` (SD's share; ``1 - W`` is LD's) is chosen on the validation spl
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -154,6 +154,45 @@ def _check_inputs(
     return sd_idx, ld_idx, k_out
 
 
+def _union_ranked(
+    sd: SearchResult,
+    ld: SearchResult,
+    w: float,
+    k: int | None,
+    shared: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    ld_only: Callable[[np.ndarray], np.ndarray],
+    sd_only: Callable[[np.ndarray], np.ndarray],
+) -> SearchResult:
+    """Re-rank the union of the two lists: ``shared(d_sd, d_ld, rank_sd)`` scores the LD
+    entries SD also found (``rank_sd`` 1-based), ``ld_only(d)`` / ``sd_only(d)`` the
+    entries of one list only.
+
+    Distances are prepared (normalised, equalised) per method first. Ties: lower score,
+    then lower LD rank (SD-only candidates after every LD one), then lower database index.
+    """
+    sd_idx, ld_idx, k_out = _check_inputs(sd, ld, w, k)
+    d_sd, d_ld = _prepared(sd), _prepared(ld)
+    k_in = sd_idx.shape[1]
+    rank = np.arange(1, k_in + 1, dtype=np.float64)
+
+    same = sd_idx[:, :, None] == ld_idx[:, None, :]  # (m, K_sd, K_ld)
+    ld_in_sd, sd_pos = same.any(axis=1), same.argmax(axis=1)  # per LD entry
+    sd_in_ld = same.any(axis=2)  # per SD entry
+    d_sd_of_ld = np.take_along_axis(d_sd, sd_pos, axis=1)
+    ld_score = np.where(ld_in_sd, shared(d_sd_of_ld, d_ld, sd_pos + 1.0), ld_only(d_ld))
+    sd_score = np.where(sd_in_ld, np.inf, sd_only(d_sd))  # shared SD entries are scored via LD
+
+    scores = np.concatenate([ld_score, sd_score], axis=1)
+    cands = np.concatenate([ld_idx, sd_idx], axis=1)
+    sd_only_rank = np.full(sd_idx.shape, k_in + 1.0)  # after every LD candidate
+    ld_rank = np.concatenate([np.broadcast_to(rank, ld_idx.shape), sd_only_rank], axis=1)
+    order = np.lexsort((cands, ld_rank, scores), axis=-1)[:, :k_out]
+    return SearchResult(
+        indices=np.take_along_axis(cands, order, axis=1),
+        distances=np.take_along_axis(scores, order, axis=1).astype(np.float32),
+    )
+
+
 def fuse(sd: SearchResult, ld: SearchResult, w: float, k: int | None = None) -> SearchResult:
     """Decision-level Hybrid-VL of thesis Eq. 3.6: fuse SD-VL and LD-VL top-``K`` lists.
 
@@ -186,28 +225,36 @@ def fuse(sd: SearchResult, ld: SearchResult, w: float, k: int | None = None) -> 
     for mismatched shapes or query counts, ``W`` outside ``[0, 1]``, a bad ``k``,
     negative or repeated indices in a list, or non-finite distances.
     """
-    sd_idx, ld_idx, k_out = _check_inputs(sd, ld, w, k)
-    d_sd, d_ld = _prepared(sd), _prepared(ld)
-    k_in = sd_idx.shape[1]
-    rank = np.arange(1, k_in + 1, dtype=np.float64)
+    k_in = np.asarray(ld.indices).shape[-1]
+    rank_ld = np.arange(1, k_in + 1, dtype=np.float64)
 
-    same = sd_idx[:, :, None] == ld_idx[:, None, :]  # (m, K_sd, K_ld)
-    ld_in_sd, sd_pos = same.any(axis=1), same.argmax(axis=1)  # per LD entry
-    sd_in_ld = same.any(axis=2)  # per SD entry
-    d_sd_of_ld = np.take_along_axis(d_sd, sd_pos, axis=1)
-    both = d_sd_of_ld * (sd_pos + 1) / k_in * w + d_ld * rank / k_in * (1.0 - w)
-    ld_score = np.where(ld_in_sd, both, d_ld)
-    sd_score = np.where(sd_in_ld, np.inf, d_sd)  # shared SD entries are scored via LD
+    def shared(d_sd: np.ndarray, d_ld: np.ndarray, rank_sd: np.ndarray) -> np.ndarray:
+        return d_sd * rank_sd / k_in * w + d_ld * rank_ld / k_in * (1.0 - w)
 
-    scores = np.concatenate([ld_score, sd_score], axis=1)
-    cands = np.concatenate([ld_idx, sd_idx], axis=1)
-    sd_only_rank = np.full(sd_idx.shape, k_in + 1.0)  # after every LD candidate
-    ld_rank = np.concatenate([np.broadcast_to(rank, ld_idx.shape), sd_only_rank], axis=1)
-    order = np.lexsort((cands, ld_rank, scores), axis=-1)[:, :k_out]
-    return SearchResult(
-        indices=np.take_along_axis(cands, order, axis=1),
-        distances=np.take_along_axis(scores, order, axis=1).astype(np.float32),
+    return _union_ranked(sd, ld, w, k, shared, lambda d: d, lambda d: d)
+
+
+def fuse_linear(sd: SearchResult, ld: SearchResult, w: float, k: int | None = None) -> SearchResult:
+    """A linear decision-level fusion (semloc's addition beside Eq. 3.6).
+
+    The same prepared distances ``D`` and union of the two top-``K`` lists as
+    :func:`fuse`, scored ``W * D_SD + (1 - W) * D_LD``, where a method that did not
+    return the candidate contributes its worst distance, 1. Unlike Eq. 3.6 there is no
+    bonus for being in both lists beyond the two distances themselves, so ``W`` trades
+    the methods off smoothly: ``W = 0`` gives LD-VL's own ranking (SD-only candidates
+    after it), ``W = 1`` SD-VL's. Its val-chosen ``W`` therefore starts from the better
+    of the two inputs. Arguments and result as :func:`fuse`.
+    """
+
+    def shared(d_sd: np.ndarray, d_ld: np.ndarray, rank_sd: np.ndarray) -> np.ndarray:
+        return w * d_sd + (1.0 - w) * d_ld
+
+    return _union_ranked(
+        sd, ld, w, k, shared, lambda d: (1.0 - w) * d + w, lambda d: w * d + (1.0 - w)
     )
+
+
+FUSION_RULES: dict[str, Callable[..., SearchResult]] = {"eq3.6": fuse, "linear": fuse_linear}
 
 
 # ------------------------------------------------------------------------- W sweep (4.6)
@@ -237,6 +284,7 @@ def select_w(
     grid: Iterable[float] = DEFAULT_GRID,
     metric: str = "recall@1",
     radius_m: float = DEFAULT_RADIUS_M,
+    rule: str = "eq3.6",
 ) -> tuple[float, dict[float, dict[str, float]]]:
     """Sweep Eq. 3.6's ``W`` over ``grid`` on the VALIDATION split and pick the best (Section 4.6).
 
@@ -244,7 +292,8 @@ def select_w(
     choosing it on test would overstate the hybrid's test results. Query rows whose
     ``split`` column says ``test`` are refused.
 
-    For every ``W`` the fused lists (:func:`fuse`) are scored with
+    For every ``W`` the fused lists (``rule``: ``eq3.6`` = :func:`fuse`, ``linear`` =
+    :func:`fuse_linear`) are scored with
     :func:`semloc.metrics.evaluate` (positives within ``radius_m``). Returns
     ``(best_w, curve)`` where ``curve`` maps each ``W`` (in grid order) to
     ``{"recall@1", "recall@5", "recall@10", "top1_recall@25m"}`` (recall@N only for
@@ -254,10 +303,14 @@ def select_w(
     """
     if metric not in METRIC_KEYS:
         raise SemlocInputError(f"metric must be one of {'|'.join(METRIC_KEYS)}, got {metric!r}")
+    if rule not in FUSION_RULES:
+        raise SemlocInputError(f"rule must be one of {'|'.join(FUSION_RULES)}, got {rule!r}")
     if (queries_val.df["split"] == "test").any():
         raise SemlocInputError(f"{queries_val.source}: W must be chosen on validation, not test")
     curve = {
-        w: _summary(fuse(sd_val, ld_val, w).indices, queries_val, database_val, radius_m)
+        w: _summary(
+            FUSION_RULES[rule](sd_val, ld_val, w).indices, queries_val, database_val, radius_m
+        )
         for w in _check_grid(grid)
     }
     if any(metric not in scores for scores in curve.values()):

@@ -7,6 +7,7 @@ from semloc.geo import EARTH_RADIUS_M
 from semloc.hybrid import (
     equalise_histogram,
     fuse,
+    fuse_linear,
     normalise_distances,
     plot_w_ablation,
     select_w,
@@ -94,6 +95,20 @@ def test_fuse_k_truncates_and_ties_break_by_ld_rank_then_index():
 
 
 # ---------------------------------------------------------------------- equalisation
+def test_hand_worked_linear_fusion_w_half():
+    # W = .5: q0 shared 11: .5*.2 + .5*.4 = .3, shared 10: .5*0 + .5*.8 = .4, LD-only 13:
+    # .5*.6 + .5*1 = .8, SD-only 12: .5*.6 + .5 = .8 (tie: the LD candidate first).
+    # q1 shared 22: .5*1 + .5*0 = .5, LD-only 23: .6, 24: 1.0, SD-only 20: .7, 21: .9.
+    out = fuse_linear(SD, LD, 0.5)
+    np.testing.assert_array_equal(out.indices, [[11, 10, 13], [22, 23, 20]])
+    np.testing.assert_allclose(out.distances, [[0.3, 0.4, 0.8], [0.5, 0.6, 0.7]], atol=1e-6)
+
+
+def test_linear_fusion_limits_are_the_two_input_lists():
+    np.testing.assert_array_equal(fuse_linear(SD, LD, 0.0).indices, LD.indices)
+    np.testing.assert_array_equal(fuse_linear(SD, LD, 1.0).indices, SD.indices)
+
+
 def test_equalise_skewed_distribution_becomes_uniform_ranks():
     rng = np.random.default_rng(0)
     values = (rng.permutation(100) / 99.0) ** 8  # 100 distinct values crowded near 0

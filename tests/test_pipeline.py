@@ -48,7 +48,9 @@ def test_validate_fills_defaults_and_resolves_fit_configs():
     assert cfg["evaluation"] == {"radius_m": 25.0, "k": 10, "gallery_rows": 6, "batch_size": 64}
     assert cfg["netvlad"]["ld"]["config"] == str(REPO / "configs/netvlad/synthtown_rgb.yaml")
     assert len(cfg["fusion"]["config_sha256"]) == 64
-    assert cfg["hybrid"]["pairs"] == {"hybrid_dl": ["ld_netvlad", "sd_netvlad"]}
+    assert cfg["hybrid"]["pairs"] == {
+        "hybrid_dl": {"inputs": ["ld_netvlad", "sd_netvlad"], "rule": "eq3.6"}
+    }
 
 
 @pytest.mark.parametrize(
@@ -65,6 +67,12 @@ def test_validate_fills_defaults_and_resolves_fit_configs():
         (lambda r: r.update(hybrid={"pairs": {"h": ["ld_netvlad"]}}), "hybrid.pairs.h"),
         (lambda r: r.update(hybrid={"pairs": {"ld_netvlad": []}}), "a single method"),
         (lambda r: r.update(keypoint={"method": "surf"}), "keypoint.method"),
+        (
+            lambda r: r.update(
+                hybrid={"pairs": {"h": {"inputs": ["ld_netvlad", "sd_netvlad"], "rule": "max"}}}
+            ),
+            "hybrid.pairs.h.rule",
+        ),
     ],
 )
 def test_validate_names_the_bad_field(edit, message):

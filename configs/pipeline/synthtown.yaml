@@ -33,6 +33,7 @@ hybrid:
   pairs:                    # name: [LD method, SD method], fused by Eq. 3.6 (W chosen on val)
     hybrid_dl: [ld_netvlad, sd_netvlad]
     hybrid_dl_keypoint: [ld_keypoint, sd_handcrafted]
+    hybrid_dl_linear: {inputs: [ld_netvlad, sd_netvlad], rule: linear}   # semloc's addition
 evaluation:
   radius_m: 25.0
   k: 10

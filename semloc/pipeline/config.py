@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from semloc.errors import SemlocInputError
+from semloc.hybrid import FUSION_RULES
 
 # section -> field -> (type(s), default); a default of REQUIRED must be given.
 REQUIRED = object()
@@ -104,15 +105,30 @@ def _training(name: str, given: Any, folder: Path) -> dict:
     return {"config": str(path), "config_sha256": digest, "overrides": section["overrides"]}
 
 
-def _check_hybrid(pairs: Mapping) -> None:
+def _hybrid_pairs(pairs: Mapping) -> dict[str, dict]:
+    """Each ``name: [LD, SD]`` or ``name: {inputs: [LD, SD], rule: eq3.6|linear}`` entry as
+    ``{"inputs": [LD, SD], "rule": rule}`` (Eq. 3.6 by default)."""
+    out = {}
     for name, pair in pairs.items():
         if name in SINGLE_METHODS:
             raise SemlocInputError(f"hybrid.pairs.{name}: the name of a single method")
-        if not (isinstance(pair, list) and len(pair) == 2 and set(pair) <= set(SINGLE_METHODS)):
+        entry = dict(pair) if isinstance(pair, Mapping) else {"inputs": pair}
+        inputs, rule = entry.pop("inputs", None), entry.pop("rule", "eq3.6")
+        if entry:
+            raise SemlocInputError(f"hybrid.pairs.{name}.{next(iter(entry))}: unknown field")
+        if not (
+            isinstance(inputs, list) and len(inputs) == 2 and set(inputs) <= set(SINGLE_METHODS)
+        ):
             raise SemlocInputError(
                 f"hybrid.pairs.{name}: expected [LD method, SD method] from "
-                f"{', '.join(SINGLE_METHODS)}, got {pair!r}"
+                f"{', '.join(SINGLE_METHODS)}, got {inputs!r}"
             )
+        if rule not in FUSION_RULES:
+            raise SemlocInputError(
+                f"hybrid.pairs.{name}.rule: one of {', '.join(FUSION_RULES)}, got {rule!r}"
+            )
+        out[name] = {"inputs": list(inputs), "rule": rule}
+    return out
 
 
 def validate(raw: Mapping, folder: Path) -> dict:
@@ -138,7 +154,7 @@ def validate(raw: Mapping, folder: Path) -> dict:
     cfg["fusion"] = _training("fusion", raw.get("fusion", {}), folder)
     if cfg["keypoint"]["method"] not in ("sift", "orb"):
         raise SemlocInputError(f"keypoint.method: sift or orb, got {cfg['keypoint']['method']!r}")
-    _check_hybrid(cfg["hybrid"]["pairs"])
+    cfg["hybrid"]["pairs"] = _hybrid_pairs(cfg["hybrid"]["pairs"])
     return cfg
 
 

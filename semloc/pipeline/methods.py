@@ -20,7 +20,7 @@ from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
 from semloc.descriptors.keypoints import keypoint_search
 from semloc.evaluation import MAX_N
-from semloc.hybrid import fuse
+from semloc.hybrid import FUSION_RULES
 from semloc.retrieval import SearchResult, exact_search
 
 
@@ -89,10 +89,13 @@ def top(result: SearchResult, k: int) -> SearchResult:
     return SearchResult(result.indices[:, :k], result.distances[:, :k])
 
 
-def fused(results: Mapping[str, SearchResult], pair: list[str], w: float, k: int) -> SearchResult:
-    """Eq. 3.6 of ``pair = [LD method, SD method]`` with weight ``w`` on their top-k lists."""
+def fused(
+    results: Mapping[str, SearchResult], pair: list[str], w: float, k: int, rule: str
+) -> SearchResult:
+    """``pair = [LD method, SD method]`` fused by ``rule`` (Eq. 3.6 or linear) with weight
+    ``w`` on their top-k lists."""
     ld, sd = (top(results[m], k) for m in pair)
-    return fuse(sd, ld, w)
+    return FUSION_RULES[rule](sd, ld, w)
 
 
 def save_results(results: Mapping[str, SearchResult], folder: Path) -> None:

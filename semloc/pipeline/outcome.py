@@ -21,6 +21,7 @@ from semloc.pipeline.config import SINGLE_METHODS
 from semloc.pipeline.methods import load_results, split_tables
 from semloc.report import MISSING, summary_schema, write_report
 
+RULE_NAMES = {"eq3.6": "Eq. 3.6", "linear": "the linear fusion W·D_SD + (1−W)·D_LD"}
 HEADLINE = (("recall@n", "1", "Recall@1"), ("top1_recall@d", "5", "Top-1 recall@5m"))
 
 
@@ -121,8 +122,8 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
         f"Test split of {outputs['masks']['table']}: {len(queries)} queries against "
         f"{len(database)} database images; a positive lies within {ev['radius_m']:g} m.",
         *(
-            f"{name} = Eq. 3.6 of {h['inputs'][0]} (LD) and {h['inputs'][1]} (SD), "
-            f"W = {h['w']:g} chosen on the validation split (Recall@1), never on test."
+            f"{name} = {RULE_NAMES[h['rule']]} of {h['inputs'][0]} (LD) and {h['inputs'][1]} "
+            f"(SD), W = {h['w']:g} chosen on the validation split (Recall@1), never on test."
             for name, h in hybrids.items()
         ),
         "sd_handcrafted is Eq. 3.1 on the retrained segmenter's masks; hybrid_fl is FusionNet "
@@ -131,7 +132,7 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
     extra = {
         "split": "test",
         "w_selected": None if primary is None else hybrids[primary]["w"],
-        "hybrids": {n: {"inputs": h["inputs"], "w": h["w"]} for n, h in hybrids.items()},
+        "hybrids": {n: {k: h[k] for k in ("inputs", "rule", "w")} for n, h in hybrids.items()},
         "gains": gains,
     }
     title = f"semloc pipeline report ({out.resolve().name})"

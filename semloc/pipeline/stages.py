@@ -223,14 +223,16 @@ def _search(ctx: Context) -> Outputs:
     db_val, q_val = split_tables(table, "val")
     ks = {split: min(ev["k"], len(split_tables(table, split)[0])) for split in results}
     hybrids = {}
-    for name, (ld, sd) in ctx.cfg["hybrid"]["pairs"].items():
+    for name, pair in ctx.cfg["hybrid"]["pairs"].items():
+        (ld, sd), rule = pair["inputs"], pair["rule"]
         val, k = results["val"], ks["val"]
         w, curve = select_w(
-            top(val[sd], k), top(val[ld], k), q_val, db_val, radius_m=ev["radius_m"]
+            top(val[sd], k), top(val[ld], k), q_val, db_val, radius_m=ev["radius_m"], rule=rule
         )
-        hybrids[name] = {"inputs": [ld, sd], "w": w, "curve": {str(x): c for x, c in curve.items()}}
+        curve = {str(x): c for x, c in curve.items()}
+        hybrids[name] = {"inputs": [ld, sd], "rule": rule, "w": w, "curve": curve}
         for split, found in results.items():
-            found[name] = fused(found, [ld, sd], w, ks[split])
+            found[name] = fused(found, [ld, sd], w, ks[split], rule)
     for split, found in results.items():
         save_results(found, ctx.folder / split)
     write_json_atomic(ctx.folder / "hybrids.json", hybrids)
