@@ -24,7 +24,7 @@ netvlad:
     overrides: {trainer: {max_epochs: 2, limit_train_batches: 40}}
 fusion:
   config: ../fusion/synthtown.yaml
-  overrides: {trainer: {max_epochs: 8}}
+  overrides: {trainer: {max_epochs: 4}}
 keypoint:
   method: sift
   max_keypoints: 500
