@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from PIL import Image
 
 from semloc.data.images import load_rgb
 from semloc.data.table import GeoImageTable
@@ -21,6 +22,7 @@ from semloc.io import write_with_atomic
 from semloc.metrics import is_positive_matrix, positives_from_table
 
 GOOD, BAD = "#1a9850", "#d73027"
+GALLERY_DPI = 72
 
 
 def top1_correct(
@@ -84,4 +86,15 @@ def plot_gallery(
     if not len(picks):
         for ax in axes.ravel():
             ax.set_visible(False)
-    write_with_atomic(target_png, lambda path: fig.savefig(path, dpi=90))
+    write_with_atomic(target_png, lambda path: _save_quantised(fig, path))
+
+
+def _save_quantised(fig: Figure, path) -> None:
+    """Save as a 256-colour PNG: photographs in RGB PNG cost ~1 MB a gallery, this ~4x less."""
+    fig.set_dpi(GALLERY_DPI)
+    canvas = fig.canvas
+    canvas.draw()
+    rgb = Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3])
+    rgb.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(
+        path, format="PNG", optimize=True
+    )
