@@ -316,6 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_segment_commands(sub)
     _add_index_commands(sub)
+    from semloc.zoo.cli import add_zoo_commands  # export, localize, zoo list|info|fetch
+
+    add_zoo_commands(sub, _Parser)
 
     p = sub.add_parser("pipeline", help="every stage, data to report, with cached artifacts")
     p.add_argument("--config", required=True, help="configs/pipeline/<dataset>.yaml")

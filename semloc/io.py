@@ -11,7 +11,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -122,18 +122,32 @@ def write_with_atomic(target: str | os.PathLike, writer: Callable[[Path], None])
                 real_tmp.unlink()
 
 
-def read_json_sidecar(path: str | os.PathLike, what: str, required: tuple[str, ...]) -> dict:
-    """A JSON object with the ``required`` keys, or a one-line error naming ``path``."""
+def read_mapping(
+    path: str | os.PathLike,
+    what: str,
+    required: Iterable[str],
+    loads: Callable[[str], Any],
+    errors: tuple[type[Exception], ...],
+    kind: str,
+) -> dict:
+    """A mapping parsed by ``loads`` (raising one of ``errors`` on bad text) with the
+    ``required`` keys, or a one-line error naming ``path`` and the ``kind`` of file."""
     path = Path(path)
     if not path.is_file():
         raise SemlocInputError(f"{path}: {what} not found")
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SemlocInputError(f"{path}: not a readable JSON {what} ({exc})") from None
-    if not isinstance(meta, dict):
-        raise SemlocInputError(f"{path}: {what} must be a JSON object")
-    missing = [key for key in required if key not in meta]
+        data = loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, *errors) as exc:
+        reason = " ".join(str(exc).split())
+        raise SemlocInputError(f"{path}: not a readable {kind} {what} ({reason})") from None
+    if not isinstance(data, dict):
+        raise SemlocInputError(f"{path}: {what} must be a {kind} object")
+    missing = [key for key in required if key not in data]
     if missing:
         raise SemlocInputError(f"{path}: {what} lacks {', '.join(missing)}")
-    return meta
+    return data
+
+
+def read_json_sidecar(path: str | os.PathLike, what: str, required: tuple[str, ...]) -> dict:
+    """A JSON object with the ``required`` keys, or a one-line error naming ``path``."""
+    return read_mapping(path, what, required, json.loads, (json.JSONDecodeError,), "JSON")

@@ -30,6 +30,7 @@ EXPECTED_CHANNELS = {
     "resnet18": 512,
     "mobilenet_v2": 320,
     "efficientnet_lite0": 320,
+    "mobilenet_v2_stage5": 96,
 }
 
 
@@ -70,6 +71,7 @@ LAYER_NAMES = {
     "resnet18": ("stem", "layer1", "layer2", "layer3", "layer4"),
     "mobilenet_v2": ("stem", *(f"stage{i}" for i in range(1, 8))),
     "efficientnet_lite0": ("stem", *(f"stage{i}" for i in range(1, 8))),
+    "mobilenet_v2_stage5": ("stem", *(f"stage{i}" for i in range(1, 6))),
 }
 THESIS_CUT = {"alexnet": "conv2", "vgg16": "conv5_1"}
 

@@ -105,8 +105,7 @@ def architecture_of(net: nn.Module) -> Architecture:
         if isinstance(net, architecture.type):
             return architecture
     raise SemlocInputError(
-        f"cannot export a {type(net).__name__}: zoo bundles hold one of "
-        f"{', '.join(ARCHITECTURES)}"
+        f"cannot export a {type(net).__name__}: zoo bundles hold one of {', '.join(ARCHITECTURES)}"
     )
 
 

@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 from semloc.errors import SemlocInputError
-from semloc.io import atomic_dir, write_text_atomic
+from semloc.io import atomic_dir, read_mapping, write_text_atomic
 
 SUMS_FILE = "SHA256SUMS"
 
@@ -128,16 +128,4 @@ def write_yaml(path: Path, obj: Any) -> None:
 def read_yaml(path: Path, what: str, required: Iterable[str] = ()) -> dict[str, Any]:
     """A YAML mapping with the ``required`` keys, read with ``yaml.safe_load`` (which builds
     no objects), or a one-line error naming ``path``."""
-    if not path.is_file():
-        raise SemlocInputError(f"{path}: {what} not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        reason = " ".join(str(exc).split())
-        raise SemlocInputError(f"{path}: not a readable YAML {what} ({reason})") from None
-    if not isinstance(data, dict):
-        raise SemlocInputError(f"{path}: {what} must be a YAML mapping")
-    missing = [key for key in required if key not in data]
-    if missing:
-        raise SemlocInputError(f"{path}: {what} lacks {', '.join(missing)}")
-    return data
+    return read_mapping(path, what, required, yaml.safe_load, (yaml.YAMLError,), "YAML")

@@ -1,0 +1,35 @@
+"""Model zoo: export trained models as bundles, load them for inference, localize images.
+
+- :func:`load` (``semloc.zoo.model``): a model bundle or card name -> a model in eval mode
+  with its preprocessing attached (``model.describe(images)``);
+- :class:`Localizer` (``semloc.zoo.localizer``): a localizer bundle (segmentation + LD + SD
+  models, fusion settings, the prior map's descriptors, indexes and table) ->
+  ``Localizer.load(bundle).localize(image)``;
+- :func:`export_checkpoint`, :func:`export_network` (``semloc.zoo.export``) and
+  :func:`export_localizer` (``semloc.zoo.localizer``) write bundles;
+- ``semloc.zoo.cards``: the model cards of ``zoo/``.
+
+Names are imported on first use, so that ``import semloc.zoo`` (and the CLI) stays light.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "load": "semloc.zoo.model",
+    "ZooModel": "semloc.zoo.model",
+    "SegmentationModel": "semloc.zoo.model",
+    "export_checkpoint": "semloc.zoo.export",
+    "export_network": "semloc.zoo.export",
+    "Localizer": "semloc.zoo.localizer",
+    "export_localizer": "semloc.zoo.localizer",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'semloc.zoo' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

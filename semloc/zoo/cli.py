@@ -1,0 +1,153 @@
+"""``semloc export``, ``semloc localize`` and ``semloc zoo list|info|fetch``.
+
+:func:`add_zoo_commands` adds them to the ``semloc`` parser; handlers import the heavy
+modules (torch, faiss) only when they run. Errors are :class:`SemlocInputError`, which
+the ``semloc`` entry point prints as one line (exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from semloc.errors import SemlocInputError
+
+
+def _cmd_export(args: argparse.Namespace) -> None:
+    if args.localizer:
+        from semloc.zoo.localizer import export_localizer
+
+        missing = [f"--{n}" for n in ("segmentation", "ld", "sd", "data") if not getattr(args, n)]
+        if missing:
+            raise SemlocInputError(f"export --localizer needs {', '.join(missing)}")
+        if args.w is not None and args.fusion_model is not None:
+            raise SemlocInputError("export --localizer: give --w or --fusion-model, not both")
+        out = export_localizer(
+            args.segmentation,
+            args.ld,
+            args.sd,
+            args.data,
+            args.out,
+            traversals=args.traversal,
+            w=args.w,
+            fusion_model=args.fusion_model,
+            k=args.k,
+            name=args.name,
+        )
+    else:
+        from semloc.zoo.export import export_checkpoint
+
+        out = export_checkpoint(
+            args.ckpt, args.out, name=args.name, dtype=args.dtype, onnx=args.onnx
+        )
+    from semloc.zoo.bundle import bundle_digest, bundle_size
+
+    print(f"bundle {out} ({bundle_size(out) / 1e6:.2f} MB, sha256 {bundle_digest(out)})")
+
+
+def _print_table(name: str, result) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    view = Table(title=f"{name}: {result.lat:.7f}, {result.lon:.7f}")
+    for col in ("rank", "path", "lat", "lon", "distance"):
+        view.add_column(col)
+    for rank, m in enumerate(result.matches, 1):
+        view.add_row(str(rank), m.path, f"{m.lat:.7f}", f"{m.lon:.7f}", f"{m.distance:.4f}")
+    Console().print(view)
+
+
+def _cmd_localize(args: argparse.Namespace) -> None:
+    from semloc.zoo.localizer import Localizer
+    from semloc.zoo.preprocess import image_arrays
+
+    localizer = Localizer.load(args.bundle)
+    queries = [image_arrays(path, "rgb")[0] for path in args.images]
+    results = localizer.localize_many(queries, k=args.k)
+    if args.viz:
+        from semloc.zoo.viz import draw_localizations
+
+        names = [Path(p).name for p in args.images]
+        draw_localizations(localizer, queries, results, names, args.viz)
+    if args.json:
+        found = [r.as_dict() for r in results]
+        print(json.dumps(found[0] if len(found) == 1 else found, indent=2))
+        return
+    for path, result in zip(args.images, results, strict=True):
+        _print_table(path, result)
+
+
+def _cmd_zoo_list(args: argparse.Namespace) -> None:
+    from semloc.zoo.cards import list_cards
+
+    cards = [card.summary() for card in list_cards(args.zoo)]
+    if args.json:
+        print(json.dumps(cards, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    view = Table(title="semloc model zoo")
+    for col in ("name", "task", "size", "where", "sha256"):
+        view.add_column(col)
+    for c in cards:
+        where = c["weights"].get("path") or c["weights"].get("url")
+        view.add_row(c["name"], c["task"], f"{c['size'] / 1e6:.2f} MB", where, c["sha256"][:16])
+    Console().print(view)
+
+
+def _cmd_zoo_info(args: argparse.Namespace) -> None:
+    from semloc.zoo.cards import find_card
+
+    print(find_card(args.name, args.zoo).path.read_text(encoding="utf-8"), end="")
+
+
+def _cmd_zoo_fetch(args: argparse.Namespace) -> None:
+    from semloc.zoo.cards import fetch
+
+    print(fetch(args.name, args.zoo, timeout=args.timeout))
+
+
+def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
+    """Add ``export``, ``localize`` and ``zoo list|info|fetch`` to the subparsers ``sub``."""
+    p = sub.add_parser("export", help="write a zoo bundle: a trained model or a full localizer")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--ckpt", help="checkpoint of a place-recognition/segmentation/fusion fit")
+    what.add_argument("--localizer", action="store_true", help="bundle a full localizer")
+    p.add_argument("--out", required=True, help="bundle folder (replaced if it is a bundle)")
+    p.add_argument("--name", default=None, help="bundle name (default: the folder name)")
+    p.add_argument("--dtype", choices=["float32", "float16"], default="float32")
+    p.add_argument("--onnx", action="store_true", help="also write model.onnx (extra [onnx])")
+    p.add_argument("--segmentation", help="--localizer: segmentation bundle or card name")
+    p.add_argument("--ld", help="--localizer: LD (RGB NetVLAD) bundle or card name")
+    p.add_argument("--sd", help="--localizer: SD (segmentation NetVLAD) bundle or card name")
+    p.add_argument("--data", help="--localizer: dataset of the prior map (any reader)")
+    p.add_argument("--traversal", nargs="+", default=None, help="map traversals (default: all)")
+    p.add_argument("--w", type=float, default=None, help="Eq. 3.6 W (default: chosen on val)")
+    p.add_argument("--fusion-model", default=None, help="feature-level fusion bundle instead")
+    p.add_argument("--k", type=int, default=10, help="length of the fused top-K lists")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("localize", help="where were these images taken? (a localizer bundle)")
+    p.add_argument("--bundle", required=True, help="localizer bundle folder or card name")
+    p.add_argument("images", nargs="+", metavar="IMAGE")
+    p.add_argument("--json", action="store_true", help="print JSON (a list for several images)")
+    p.add_argument("--viz", default=None, help="PNG of each query beside its top matches")
+    p.add_argument("--k", type=int, default=5, help="matches to report (<= the bundle's K)")
+    p.set_defaults(func=_cmd_localize)
+
+    zoo = sub.add_parser("zoo", help="the model cards of zoo/")
+    zsub = zoo.add_subparsers(dest="zoo_command", required=True, parser_class=parser_class)
+    p = zsub.add_parser("list", help="name, task, size, sha256 and metrics of every card")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_zoo_list)
+    p = zsub.add_parser("info", help="print a model card")
+    p.add_argument("name")
+    p.set_defaults(func=_cmd_zoo_info)
+    p = zsub.add_parser("fetch", help="download (URL cards) and verify a model's bundle")
+    p.add_argument("name")
+    p.add_argument("--timeout", type=float, default=10.0, help="network timeout in seconds")
+    p.set_defaults(func=_cmd_zoo_fetch)
+    for p in zsub.choices.values():
+        p.add_argument("--zoo", default=None, help="cards folder (default: $SEMLOC_ZOO or zoo/)")

@@ -1,0 +1,429 @@
+"""The online localizer: a query image -> where it was taken, from a localizer bundle.
+
+The full online path of the thesis (Fig. 3.1): segment the query (DeepLabV3+), describe
+it twice (LD: NetVLAD on the photograph; SD: NetVLAD on the colour-coded segmentation),
+search both descriptors in the prior map's faiss indexes, and fuse the two top-``K``
+lists, at decision level (Eq. 3.6, :func:`semloc.hybrid.fuse`, weight ``W``) or at
+feature level (a Hybrid-VL_FL fusion network on ``[SD || LD]`` with its own index). The
+estimate is the position of the best fused match.
+
+Eq. 3.6 normalises each method's distances over *all* queries. A single online query
+has no such population, so the bundle keeps the validation queries' top-``K`` lists of
+both methods (the same lists ``W`` was chosen on) as the reference population: each
+query is fused together with them and its own row is kept. A query's result therefore
+never depends on the other images localized in the same call.
+
+Layout of a localizer bundle (written atomically)::
+
+    localizer.yaml                what is where, fusion settings, map traversals
+    models/segmentation|ld|sd/    model bundles (models/fusion/ for feature-level fusion)
+    map/manifest.csv              GeoImageTable of the prior map (its images are not shipped)
+    map/<method>.npy/.json        database descriptor stores (ld, sd, fused)
+    map/<method>-index/           faiss indexes of those stores
+    map/thumbnails.jpg            small copies of the map images, for --viz
+    fusion_reference.npz          validation top-K lists (decision-level fusion)
+    metrics.json                  recall of LD, SD and the hybrid on the test queries
+    SHA256SUMS
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+from PIL import Image
+from torch import Tensor
+
+from semloc import __version__
+from semloc.data.palette import colorize
+from semloc.data.table import GeoImageTable
+from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
+from semloc.errors import SemlocInputError
+from semloc.hybrid import fuse, select_w
+from semloc.index import DescriptorIndex, build_index
+from semloc.io import write_json_atomic, write_with_atomic
+from semloc.metrics import DEFAULT_RADIUS_M, evaluate
+from semloc.retrieval import SearchResult
+from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bundle
+from semloc.zoo.cards import resolve_bundle
+from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
+from semloc.zoo.preprocess import ImageInput, image_arrays
+
+LOCALIZER_FORMAT = "semloc-zoo-localizer/1"
+LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
+    "localizer.yaml",
+    "fusion_reference.npz",
+    "metrics.json",
+)
+SPEC_KEYS = ("format", "name", "models", "fusion", "map")
+METHODS = ("ld", "sd")
+THUMB_COLUMNS = 32
+_BATCH = 32
+
+
+@dataclass(frozen=True)
+class Match:
+    """One database image of the map: its row, path, position and distance to the query."""
+
+    index: int
+    path: str
+    lat: float
+    lon: float
+    distance: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"path": self.path, "lat": self.lat, "lon": self.lon, "distance": self.distance}
+
+
+@dataclass(frozen=True)
+class Localization:
+    """Where one query was taken: the best fused match's position, the top matches, and
+    each method's own candidates (``ld``, ``sd``, ``fused``: the top-``K`` lists)."""
+
+    lat: float
+    lon: float
+    matches: list[Match]
+    candidates: dict[str, list[Match]] = field(default_factory=dict)
+
+    def as_dict(self, candidates: bool = False) -> dict[str, Any]:
+        """``{"lat", "lon", "matches": [{"path", "lat", "lon", "distance"}, ...]}``."""
+        out: dict[str, Any] = {
+            "lat": self.lat,
+            "lon": self.lon,
+            "matches": [m.as_dict() for m in self.matches],
+        }
+        if candidates:
+            out["candidates"] = {
+                method: [m.as_dict() for m in found] for method, found in self.candidates.items()
+            }
+        return out
+
+
+# ------------------------------------------------------------------------- describing
+def describe_queries(
+    segmenter: SegmentationModel,
+    ld: ZooModel,
+    sd: ZooModel,
+    images: ImageInput,
+    fusion: ZooModel | None = None,
+) -> dict[str, np.ndarray]:
+    """``{"ld", "sd"[, "fused"]}`` descriptors ``(B, D)`` of images: LD on the photographs,
+    SD on their colour-coded segmentations, the fusion network on ``[SD || LD]``."""
+    photos = images if isinstance(images, Tensor) else image_arrays(images, "rgb")
+    masks = [colorize(labels) for labels in segmenter.segment(photos)]
+    out = {"ld": ld.describe(photos).numpy(), "sd": sd.describe(masks).numpy()}
+    if fusion is not None:
+        out["fused"] = fusion.describe(np.concatenate([out["sd"], out["ld"]], axis=1)).numpy()
+    return out
+
+
+def _inside(folder: Path, relative: str, where: Path) -> Path:
+    """``folder / relative``, refused when the path given in ``where`` leaves the bundle."""
+    rel = PurePosixPath(str(relative))
+    if rel.is_absolute() or ".." in rel.parts:
+        raise SemlocInputError(f"{where}: path {relative!r} must stay inside the bundle")
+    return folder / rel
+
+
+def _check_index(index: DescriptorIndex, model: ZooModel, where: Path) -> None:
+    """Refuse an index built from another model's (or another dimension's) descriptors."""
+    if index.dim != model.descriptor_dim or index.meta.get("model_hash") != model.weights_sha256:
+        raise SemlocInputError(
+            f"{where}: index built for {index.meta.get('model_id')} ({index.dim}-d, weights "
+            f"{str(index.meta.get('model_hash'))[:12]}), not for {model.name} "
+            f"({model.descriptor_dim}-d, weights {model.weights_sha256[:12]})"
+        )
+
+
+class Localizer:
+    """A loaded localizer bundle (see the module docstring); :meth:`localize` a query."""
+
+    def __init__(
+        self,
+        folder: Path,
+        spec: dict[str, Any],
+        models: dict[str, ZooModel],
+        indexes: dict[str, DescriptorIndex],
+        table: GeoImageTable,
+        reference: dict[str, SearchResult] | None,
+    ) -> None:
+        self.folder, self.spec = folder, spec
+        self.models, self.indexes, self.table = models, indexes, table
+        self.reference = reference
+        self.k = int(spec["fusion"]["k"])
+        self._thumbnails: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, bundle: str | os.PathLike, zoo: str | os.PathLike | None = None) -> Localizer:
+        """Verify every checksum of the bundle (models included), then load it."""
+        folder = resolve_bundle(bundle, zoo)
+        verify_bundle(folder, required=(LOCALIZER_FILE,))
+        where = folder / LOCALIZER_FILE
+        spec = read_yaml(where, "localizer description", SPEC_KEYS)
+        if spec["format"] != LOCALIZER_FORMAT:
+            raise SemlocInputError(f"{where}: format {spec['format']!r}, not {LOCALIZER_FORMAT!r}")
+        feature = spec["fusion"].get("method") == "feature"
+        roles = {"segmentation", *METHODS} | ({"fusion"} if feature else set())
+        methods = set(METHODS) | ({"fused"} if feature else set())
+        if set(spec["models"]) != roles or set(spec["map"]["indexes"]) != methods:
+            raise SemlocInputError(
+                f"{where}: needs the models {sorted(roles)} and the indexes {sorted(methods)}"
+            )
+        models = {
+            role: load_model_bundle(_inside(folder, rel, where), verify=False)
+            for role, rel in spec["models"].items()
+        }
+        indexes = {}
+        for method, rel in spec["map"]["indexes"].items():
+            index_dir = _inside(folder, rel, where)
+            indexes[method] = DescriptorIndex.load(index_dir)
+            model = models["fusion" if method == "fused" else method]
+            _check_index(indexes[method], model, index_dir)
+        table = GeoImageTable.load(_inside(folder, spec["map"]["table"], where), check_files=False)
+        for method, index in indexes.items():
+            if index.meta["paths"] != table.df["path"].tolist():
+                raise SemlocInputError(f"{where}: the {method} index rows are not the map's rows")
+        reference = None
+        if spec["fusion"]["method"] == "decision":
+            reference = _read_reference(_inside(folder, spec["fusion"]["reference"], where))
+        return cls(folder, spec, models, indexes, table, reference)
+
+    # ---------------------------------------------------------------- inference
+    def describe(self, images: ImageInput) -> dict[str, np.ndarray]:
+        """The query descriptors of every method (see :func:`describe_queries`)."""
+        m = self.models
+        return describe_queries(m["segmentation"], m["ld"], m["sd"], images, m.get("fusion"))
+
+    def search(self, descriptors: dict[str, np.ndarray]) -> dict[str, SearchResult]:
+        """Top-``K`` lists of each method and the fused list, one row per query."""
+        found = {name: self.indexes[name].search(d, k=self.k) for name, d in descriptors.items()}
+        if self.reference is not None:
+            found["fused"] = self.fuse(found["sd"], found["ld"])
+        return found
+
+    def fuse(self, sd: SearchResult, ld: SearchResult) -> SearchResult:
+        """Eq. 3.6 for each query row, normalised together with the reference population."""
+        ref, w = self.reference, float(self.spec["fusion"]["w"])
+        rows = []
+        for i in range(len(sd.indices)):
+            both = [
+                SearchResult(
+                    np.concatenate([ref[name].indices, mine.indices[i : i + 1]]),
+                    np.concatenate([ref[name].distances, mine.distances[i : i + 1]]),
+                )
+                for name, mine in (("sd", sd), ("ld", ld))
+            ]
+            fused = fuse(both[0], both[1], w)
+            rows.append((fused.indices[-1], fused.distances[-1]))
+        return SearchResult(np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows]))
+
+    def _matches(self, result: SearchResult, row: int, k: int) -> list[Match]:
+        df = self.table.df
+        return [
+            Match(
+                int(j),
+                str(df.at[j, "path"]),
+                float(df.at[j, "lat"]),
+                float(df.at[j, "lon"]),
+                float(d),
+            )
+            for j, d in zip(result.indices[row, :k], result.distances[row, :k], strict=True)
+        ]
+
+    def localize_many(self, images: ImageInput, k: int = 5) -> list[Localization]:
+        """One :class:`Localization` per image, with its top ``k`` (<= ``K``) fused matches."""
+        if not 1 <= k <= self.k:
+            raise SemlocInputError(f"k={k} must be between 1 and the bundle's list length {self.k}")
+        found = self.search(self.describe(images))
+        out = []
+        for row in range(len(found["fused"].indices)):
+            candidates = {name: self._matches(r, row, self.k) for name, r in found.items()}
+            best = candidates["fused"][0]
+            out.append(Localization(best.lat, best.lon, candidates["fused"][:k], candidates))
+        return out
+
+    def localize(self, image: ImageInput, k: int = 5) -> Localization:
+        """Where one image (a path, PIL image, array or ``(3, H, W)`` tensor) was taken."""
+        results = self.localize_many(image, k=k)
+        if len(results) != 1:
+            raise SemlocInputError(f"localize takes one image, got {len(results)}: localize_many")
+        return results[0]
+
+    def thumbnail(self, index: int) -> np.ndarray:
+        """The ``(h, w, 3)`` thumbnail of map row ``index`` (for drawing matches)."""
+        if self._thumbnails is None:
+            path = _inside(self.folder, self.spec["map"]["thumbnails"]["file"], self.folder)
+            self._thumbnails = np.asarray(Image.open(path).convert("RGB"))
+        h, w = self.spec["map"]["thumbnails"]["size"]
+        r, c = divmod(index, THUMB_COLUMNS)
+        return self._thumbnails[r * h : (r + 1) * h, c * w : (c + 1) * w]
+
+
+def _read_reference(path: Path) -> dict[str, SearchResult]:
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            return {
+                m: SearchResult(arrays[f"{m}_indices"], arrays[f"{m}_distances"]) for m in METHODS
+            }
+    except (OSError, ValueError, KeyError) as exc:
+        raise SemlocInputError(f"{path}: unreadable fusion reference ({exc})") from None
+
+
+# -------------------------------------------------------------------------- building
+def _describe_table(models: dict[str, ZooModel], table: GeoImageTable) -> dict[str, np.ndarray]:
+    """Descriptors of every row of ``table`` (images read from its folder), batch by batch."""
+    paths = [table.resolve(p) for p in table.df["path"]]
+    chunks = [
+        describe_queries(
+            models["segmentation"],
+            models["ld"],
+            models["sd"],
+            paths[i : i + _BATCH],
+            models.get("fusion"),
+        )
+        for i in range(0, len(paths), _BATCH)
+    ]
+    return {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
+
+
+def _write_map(
+    tmp: Path, models: dict[str, ZooModel], table: GeoImageTable, descriptors: dict[str, np.ndarray]
+) -> dict[str, str]:
+    """Stores and flat indexes of the map descriptors; returns ``method -> index folder``."""
+    indexes = {}
+    for name, vectors in descriptors.items():
+        model = models["fusion" if name == "fused" else name]
+        meta = {
+            "model_id": model.name,
+            "model_hash": model.weights_sha256,
+            "modality": model.modality,
+            "traversal": table.traversals,
+            "paths": table.df["path"].tolist(),
+            "normalisation": model.spec["descriptor"].get("normalisation", "none"),
+        }
+        with DescriptorStoreWriter(tmp / "map" / name, len(vectors), vectors.shape[1], meta) as w:
+            w.write(vectors)
+        build_index(DescriptorStore.open(tmp / "map" / name)).save(tmp / "map" / f"{name}-index")
+        indexes[name] = f"map/{name}-index"
+    return indexes
+
+
+def _write_thumbnails(table: GeoImageTable, target: Path, height: int) -> list[int]:
+    """A JPEG atlas of the map images, ``THUMB_COLUMNS`` per row; returns the (h, w) size."""
+    from semloc.data.images import load_rgb
+
+    first = load_rgb(table.resolve(table.df["path"].iloc[0]))
+    size = (height, max(1, round(height * first.shape[1] / first.shape[0])))
+    rows = -(-len(table) // THUMB_COLUMNS)
+    atlas = Image.new("RGB", (size[1] * THUMB_COLUMNS, size[0] * rows))
+    for i, path in enumerate(table.df["path"]):
+        thumb = Image.fromarray(load_rgb(table.resolve(path))).resize(
+            size[::-1], Image.Resampling.BILINEAR
+        )
+        r, c = divmod(i, THUMB_COLUMNS)
+        atlas.paste(thumb, (c * size[1], r * size[0]))
+    write_with_atomic(target, lambda p: atlas.save(p, quality=85))
+    return list(size)
+
+
+def _test_metrics(
+    localizer: Localizer, queries: GeoImageTable, descriptors: dict[str, np.ndarray]
+) -> dict[str, Any]:
+    """Recall@1/5/10 and top-1 recall@25 m of every method, overall and per condition."""
+    metrics = {}
+    ns = [n for n in (1, 5, 10) if n <= localizer.k]
+    for name, result in localizer.search(descriptors).items():
+        scores = evaluate(result.indices, queries, localizer.table, ns=ns, ds=(DEFAULT_RADIUS_M,))
+        metrics[name] = {
+            "recall@N": scores["recall@N"],
+            "top1_recall@25m": scores["top1_recall@D"][DEFAULT_RADIUS_M],
+            "per_condition": {c: v["recall@N"] for c, v in scores["per_condition"].items()},
+        }
+    return metrics
+
+
+def export_localizer(
+    segmentation: str | os.PathLike,
+    ld: str | os.PathLike,
+    sd: str | os.PathLike,
+    data: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    traversals: Sequence[str] | None = None,
+    w: float | None = None,
+    fusion_model: str | os.PathLike | None = None,
+    k: int = 10,
+    name: str | None = None,
+    thumbnail_height: int = 48,
+) -> Path:
+    """Bundle a localizer: three model bundles (paths or card names) + the prior map of ``data``.
+
+    The map is every database image of ``data`` (or of ``traversals``), described by the
+    online path itself, so that map and query descriptors always agree. The geographic
+    split of the LD model's training (its ``training.yaml``) gives the validation queries,
+    on which ``W`` is chosen (:func:`semloc.hybrid.select_w`) unless given, and whose
+    top-``k`` lists become the fusion reference; the test queries are scored for
+    ``metrics.json``. ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``)
+    switches to feature-level fusion.
+    """
+    from semloc.zoo.evaluate import datamodule_for
+
+    models = {"segmentation": load(segmentation), "ld": load(ld), "sd": load(sd)}
+    if fusion_model is not None:
+        models["fusion"] = load(fusion_model)
+    if not isinstance(models["segmentation"], SegmentationModel):
+        raise SemlocInputError(f"{segmentation}: not a segmentation bundle")
+    datamodule = datamodule_for(models["ld"], data)
+    table = datamodule.load_table()
+    database = table.select(role="database", traversal=traversals)
+    val, test = (table.select(role="query", split=s) for s in ("val", "test"))
+    out = Path(out)
+    with writing_bundle(out) as tmp:
+        for role, model in models.items():
+            shutil.copytree(model.path, tmp / "models" / role)
+        map_descriptors = _describe_table(models, database)
+        indexes = _write_map(tmp, models, database, map_descriptors)
+        database.save(tmp / "map" / "manifest.csv")
+        thumb_size = _write_thumbnails(database, tmp / "map" / "thumbnails.jpg", thumbnail_height)
+        spec: dict[str, Any] = {
+            "format": LOCALIZER_FORMAT,
+            "name": name or out.name,
+            "models": {role: f"models/{role}" for role in models},
+            "fusion": {"method": "feature", "k": k},
+            "map": {
+                "table": "map/manifest.csv",
+                "traversals": database.traversals,
+                "count": len(database),
+                "indexes": indexes,
+                "thumbnails": {"file": "map/thumbnails.jpg", "size": thumb_size},
+            },
+            "source": {"data": str(data), "split": "as the LD model's training"},
+            "created_with": f"semloc {__version__}",
+        }
+        loaded = {m: DescriptorIndex.load(tmp / rel) for m, rel in indexes.items()}
+        localizer = Localizer(tmp, spec, models, loaded, database, None)
+        if fusion_model is None:
+            val_found = localizer.search(_describe_table(models, val))
+            if w is None:
+                w, _ = select_w(val_found["sd"], val_found["ld"], val, database)
+            parts = ("indices", "distances")
+            arrays = {f"{m}_{part}": getattr(val_found[m], part) for m in METHODS for part in parts}
+            np.savez(tmp / REFERENCE_FILE, **arrays)
+            spec["fusion"] = {
+                "method": "decision",
+                "w": float(w),
+                "k": k,
+                "reference": REFERENCE_FILE,
+                "reference_queries": f"{len(val)} validation queries",
+            }
+            localizer.reference = _read_reference(tmp / REFERENCE_FILE)
+        metrics = _test_metrics(localizer, test, _describe_table(models, test))
+        write_json_atomic(tmp / METRICS_FILE, {"split": "test", "queries": len(test), **metrics})
+        write_yaml(tmp / LOCALIZER_FILE, spec)
+    return out

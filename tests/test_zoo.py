@@ -1,0 +1,293 @@
+"""Model zoo: export -> load round trips, checksums, the demo localizer, cards and the CLI.
+
+Real models only: a NetVLAD trained here from the `netvlad-ld-synthtown-tiny` card's
+config (which also checks that the card's recalls are reproduced), and the demo bundles
+shipped in zoo/.
+"""
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from semloc.cli import main
+from semloc.errors import SemlocInputError
+from semloc.geo import haversine
+from semloc.zoo.bundle import bundle_digest, read_yaml, write_checksums
+from semloc.zoo.cards import REPO_ZOO, fetch, find_card, list_cards
+from semloc.zoo.evaluate import evaluate_model
+from semloc.zoo.export import export_checkpoint, export_network
+from semloc.zoo.localizer import Localizer, export_localizer
+from semloc.zoo.model import load
+from semloc.zoo.onnx_export import onnx_available
+
+TINY = "netvlad-ld-synthtown-tiny"
+LOCALIZER = "localizer-synthtown-small"
+REPRODUCE_TOLERANCE = 0.07  # > one query of the 16 tiny validation queries
+SAMPLES = REPO_ZOO / "samples"
+OVERCAST = next(SAMPLES.glob("overcast-*.png"), SAMPLES / "overcast-missing.png")
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(synthtown_tiny, tmp_path_factory) -> Path:
+    """The tiny card's model, trained again from the card's config on SynthTown tiny."""
+    card = find_card(TINY)
+    runs = tmp_path_factory.mktemp("tiny-fit")
+    args = ["fit", "--config", str(REPO_ZOO.parent / card.data["training"]["config"])]
+    args += [f"--data.root={synthtown_tiny}", f"--trainer.default_root_dir={runs}"]
+    args += [f"--trainer.logger.init_args.save_dir={runs}"]
+    assert main(args) == 0
+    (best,) = runs.glob("*/version_0/checkpoints/best-*.ckpt")
+    return best
+
+
+@pytest.fixture(scope="module")
+def images(synthtown_tiny) -> list[Path]:
+    return sorted((synthtown_tiny / "overcast" / "rgb").glob("*.png"))[:3]
+
+
+def _one_line_error(capsys, argv, *needles) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+def _copy(bundle: Path, tmp_path: Path) -> Path:
+    out = tmp_path / bundle.name
+    shutil.copytree(bundle, out)
+    return out
+
+
+# ------------------------------------------------------------------ export and load
+def test_rebuilding_the_tiny_card_reproduces_its_recalls(
+    tiny_checkpoint, synthtown_tiny, images, tmp_path
+):
+    card = find_card(TINY)
+    rebuilt = load(export_checkpoint(tiny_checkpoint, tmp_path / TINY, dtype="float16"))
+    measured = evaluate_model(rebuilt, synthtown_tiny, "val")
+    measured |= evaluate_model(rebuilt, synthtown_tiny, "test")
+    assert set(measured) == set(card.data["metrics"])
+    for key, value in card.data["metrics"].items():
+        assert measured[key] == pytest.approx(value, abs=REPRODUCE_TOLERANCE), key
+    # and the published weights are those this config trains (up to float16 rounding)
+    published = load(TINY)
+    cos = (rebuilt.describe(images) * published.describe(images)).sum(dim=1)
+    assert cos.min() > 0.99
+    assert bundle_digest(published.path) == card.data["sha256"]
+
+
+def test_export_load_round_trip_gives_identical_descriptors(tiny_checkpoint, images, tmp_path):
+    from semloc.data.datasets import build_transform
+    from semloc.data.images import load_rgb
+    from semloc.tasks.place_recognition import PlaceRecognitionModule
+
+    bundle = tmp_path / "b"
+    assert main(["export", "--ckpt", str(tiny_checkpoint), "--out", str(bundle)]) == 0
+    model = load(bundle)
+    assert not model.training and model.descriptor_dim == 768
+    assert {p.name for p in bundle.iterdir()} == {
+        "model.yaml",
+        "weights.safetensors",
+        "metrics.json",
+        "training.yaml",
+        "SHA256SUMS",
+    }
+    module = PlaceRecognitionModule.load_from_checkpoint(tiny_checkpoint, map_location="cpu")
+    transform = build_transform((72, 96))
+    batch = torch.stack([transform(image=load_rgb(p))["image"] for p in images])
+    with torch.no_grad():
+        expected, first = module.eval().net(batch), module.net(batch[:1])
+    got = model.describe(images)  # paths
+    assert torch.equal(got, expected)
+    arrays = [load_rgb(p) for p in images]
+    assert torch.equal(model.describe(arrays), expected)
+    assert torch.equal(model.describe(Image.open(images[0])), first)  # same batch, same bits
+    assert torch.equal(model.describe(batch), expected)
+    metrics = json.loads((bundle / "metrics.json").read_text())
+    assert "val/recall@5" in metrics["metrics"] and metrics["epoch"] == 0
+    training = read_yaml(bundle / "training.yaml", "echo")
+    assert training["model"]["num_clusters"] == 8 and training["data"]["image_size"] == [72, 96]
+
+
+def test_float16_storage_is_half_the_size_and_close(tiny_checkpoint, images, tmp_path):
+    full = load(export_checkpoint(tiny_checkpoint, tmp_path / "f32"))
+    half = load(export_checkpoint(tiny_checkpoint, tmp_path / "f16", dtype="float16"))
+    sizes = [(m.path / "weights.safetensors").stat().st_size for m in (full, half)]
+    assert sizes[1] < 0.55 * sizes[0]
+    cos = (full.describe(images) * half.describe(images)).sum(dim=1)
+    assert cos.min() > 0.999
+
+
+@pytest.mark.skipif(not onnx_available(), reason="optional extra [onnx] not installed")
+def test_onnx_export_matches_pytorch(tiny_checkpoint, images, tmp_path):
+    import onnxruntime
+
+    bundle = export_checkpoint(tiny_checkpoint, tmp_path / "onnx", onnx=True)
+    model = load(bundle)
+    assert model.spec["onnx"]["max_abs_diff_vs_pytorch"] <= 1e-4
+    session = onnxruntime.InferenceSession(str(bundle / "model.onnx"))
+    (got,) = session.run(None, {"input": model.preprocess(images).numpy()})
+    np.testing.assert_allclose(got, model.describe(images).numpy(), atol=1e-4)
+
+
+def test_export_refuses_to_replace_a_folder_that_is_not_a_bundle(tiny_checkpoint, tmp_path):
+    (tmp_path / "keep.txt").write_text("mine")
+    with pytest.raises(SemlocInputError, match="not a zoo bundle"):
+        export_checkpoint(tiny_checkpoint, tmp_path)
+    assert (tmp_path / "keep.txt").read_text() == "mine"
+
+
+# ---------------------------------------------------------------------- integrity
+def test_one_changed_byte_of_the_weights_is_refused(capsys, tmp_path):
+    bundle = _copy(find_card(LOCALIZER).bundle_folder(), tmp_path)
+    weights = bundle / "models" / "ld" / "weights.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    weights.write_bytes(bytes(data))
+    argv = ["localize", "--bundle", str(bundle), str(OVERCAST)]
+    _one_line_error(capsys, argv, str(weights), "checksum")
+    with pytest.raises(SemlocInputError, match="weights.safetensors: checksum mismatch"):
+        load(bundle / "models" / "ld")
+
+
+def test_a_truncated_file_is_refused(tmp_path):
+    bundle = _copy(find_card(TINY).bundle_folder(), tmp_path)
+    weights = bundle / "weights.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    with pytest.raises(SemlocInputError, match=r"weights.safetensors: checksum mismatch.*trunc"):
+        load(bundle)
+    (bundle / "SHA256SUMS").unlink()
+    with pytest.raises(SemlocInputError, match="SHA256SUMS: not found"):
+        load(bundle)
+
+
+def test_a_bundle_cannot_name_code_outside_the_allow_list(tmp_path):
+    bundle = _copy(find_card(TINY).bundle_folder(), tmp_path)
+    spec = (bundle / "model.yaml").read_text()
+    (bundle / "model.yaml").write_text(
+        spec.replace("class: PlaceRecognitionNet", "class: os.system")
+    )
+    write_checksums(bundle)  # even with matching checksums
+    with pytest.raises(SemlocInputError, match="'os.system' is not a zoo network"):
+        load(bundle)
+
+
+def test_a_model_of_another_descriptor_dim_is_refused_by_the_index(tmp_path):
+    bundle = _copy(find_card(LOCALIZER).bundle_folder(), tmp_path)
+    tiny = load(TINY)
+    localizer = Localizer.load(bundle)
+    with pytest.raises(SemlocInputError, match=r"expected shape \(m, 256\) to match the index"):
+        localizer.indexes["ld"].search(tiny.describe(OVERCAST).numpy())
+    shutil.rmtree(bundle / "models" / "ld")
+    shutil.copytree(tiny.path, bundle / "models" / "ld")
+    write_checksums(bundle)
+    with pytest.raises(SemlocInputError, match=r"ld-index: index built for .*256-d.*768-d"):
+        Localizer.load(bundle)
+
+
+# ---------------------------------------------------------------------- localizing
+def test_demo_localizer_finds_an_overcast_query_within_25_m():
+    truth = {s["file"]: s for s in json.loads((SAMPLES / "samples.json").read_text())}
+    name = next(f for f, s in truth.items() if s["traversal"] == "overcast")
+    localizer = Localizer.load(LOCALIZER)
+    result = localizer.localize(SAMPLES / name, k=5)
+    assert haversine(result.lat, result.lon, truth[name]["lat"], truth[name]["lon"]) <= 25.0
+    assert len(result.matches) == 5 and set(result.candidates) == {"ld", "sd", "fused"}
+    assert all(len(c) == localizer.k for c in result.candidates.values())
+    assert result.matches[0] == result.candidates["fused"][0]
+    distances = [m.distance for m in result.candidates["ld"]]
+    assert distances == sorted(distances)
+
+
+def test_localize_cli_prints_the_stable_json_and_draws(capsys, tmp_path):
+    images = sorted(str(p) for p in SAMPLES.glob("*.png"))[:2]
+    viz = tmp_path / "viz.png"
+    argv = ["localize", "--bundle", LOCALIZER, "--json", "--k", "3"]
+    assert main([*argv, "--viz", str(viz), *images]) == 0
+    many = json.loads(capsys.readouterr().out)
+    assert isinstance(many, list) and len(many) == 2
+    assert Image.open(viz).size[0] > 300
+    assert main([*argv, images[0]]) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert one == many[0]
+    assert set(one) == {"lat", "lon", "matches"} and len(one["matches"]) == 3
+    assert all(set(m) == {"path", "lat", "lon", "distance"} for m in one["matches"])
+
+
+def test_feature_level_localizer_with_a_fusion_network(synthtown_tiny, tmp_path):
+    from semloc.models.fusion import FusionNet
+
+    models = [
+        find_card(LOCALIZER).bundle_folder() / "models" / r for r in ("segmentation", "ld", "sd")
+    ]
+    torch.manual_seed(0)
+    fl = export_network(FusionNet.compact(512), tmp_path / "fl", modality="descriptors")
+    out = export_localizer(*models, synthtown_tiny, tmp_path / "loc", fusion_model=fl, k=5)
+    localizer = Localizer.load(out)
+    assert localizer.spec["fusion"]["method"] == "feature"
+    result = localizer.localize(next((synthtown_tiny / "overcast" / "rgb").glob("*.png")), k=2)
+    assert set(result.candidates) == {"ld", "sd", "fused"} and len(result.matches) == 2
+    assert json.loads((out / "metrics.json").read_text())["fused"]["recall@N"]
+
+
+# ---------------------------------------------------------------------------- cards
+def test_zoo_list_json_lists_every_card(capsys):
+    assert main(["zoo", "list", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    names = {c["name"] for c in listed}
+    assert {TINY, LOCALIZER, "deeplab-synthtown-small", "netvlad-sd-synthtown-small"} <= names
+    assert names == {c.name for c in list_cards()}
+    for entry in listed:
+        assert {"name", "task", "size", "sha256", "metrics"} <= set(entry)
+        folder = find_card(entry["name"]).bundle_folder()
+        assert bundle_digest(folder) == entry["sha256"]
+    total = sum(c["size"] for c in listed if c["name"] in (TINY, LOCALIZER))
+    assert total < 10e6  # what the repository carries
+
+
+def test_fetch_of_a_url_fails_offline_with_one_line(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("SEMLOC_CACHE", str(tmp_path / "cache"))
+    card = read_yaml(find_card(TINY).path, "card")
+    card |= {"name": "big", "weights": {"url": "https://example.invalid/big.tar.gz"}}
+    card["weights"]["archive_sha256"] = "0" * 64
+    zoo = tmp_path / "zoo"
+    zoo.mkdir()
+    (zoo / "big.yaml").write_text(json.dumps(card))
+    start = time.perf_counter()
+    argv = ["zoo", "fetch", "big", "--zoo", str(zoo), "--timeout", "3"]
+    _one_line_error(capsys, argv, "https://example.invalid/big.tar.gz", "download failed")
+    assert time.perf_counter() - start < 15
+    with pytest.raises(SemlocInputError, match="semloc zoo fetch big"):
+        load("big", zoo=zoo)
+
+
+def test_fetch_downloads_verifies_and_unpacks_a_url_bundle(tmp_path, monkeypatch):
+    import hashlib
+    import tarfile
+
+    monkeypatch.setenv("SEMLOC_CACHE", str(tmp_path / "cache"))
+    source = find_card(TINY).bundle_folder()
+    archive = tmp_path / "tiny.tar.gz"
+    with tarfile.open(archive, "w:gz") as tar:
+        for path in sorted(source.iterdir()):
+            tar.add(path, arcname=path.name)
+    card = read_yaml(find_card(TINY).path, "card") | {"name": "remote"}
+    card["weights"] = {
+        "url": archive.as_uri(),
+        "archive_sha256": hashlib.sha256(archive.read_bytes()).hexdigest(),
+    }
+    zoo = tmp_path / "zoo"
+    zoo.mkdir()
+    (zoo / "remote.yaml").write_text(json.dumps(card))
+    folder = fetch("remote", zoo)
+    assert folder == tmp_path / "cache" / "remote"
+    assert load("remote", zoo=zoo).descriptor_dim == 768
+    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == ["remote"]  # no leftovers
