@@ -68,11 +68,13 @@ def search_split(
 ) -> dict[str, SearchResult]:
     """Top-``MAX_N`` lists of every single method for ``split``'s queries."""
     database, queries = split_tables(table, split)
+    rows = table.subset(table.df["split"].to_numpy() == split)
+    is_db = rows.df["role"].to_numpy() == "database"  # same order as split_tables' rows
     k = min(MAX_N, len(database))
     results = {}
     for method in ("ld_netvlad", "sd_netvlad", "sd_handcrafted", "hybrid_fl"):
-        db, q = (describe(method, t, outputs, batch_size) for t in (database, queries))
-        results[method] = exact_search(q, db, k=k)
+        vectors = describe(method, rows, outputs, batch_size)  # one pass (one model load)
+        results[method] = exact_search(vectors[~is_db], vectors[is_db], k=k)
     results["ld_keypoint"] = keypoint_search(
         database,
         queries,

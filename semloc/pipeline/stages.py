@@ -117,11 +117,12 @@ def _pseudo_labels(ctx: Context) -> Outputs:
     seg = ctx.cfg["segmentation"]
     table = GeoImageTable.load(ctx.outputs["split"]["table"])
     predicted, selected = ctx.folder / "predicted", ctx.folder / "selected"
+    traversals = _query_traversals(ctx, table)
     predict_masks(
         ctx.outputs["teacher"]["ckpt"],
         table,
         predicted,
-        traversals=_query_traversals(ctx, table),
+        traversals=traversals,
         image_size=seg["image_size"],
         progress=ctx.progress,
     )
@@ -129,7 +130,7 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         predicted,
         selected,
         per_traversal=seg["per_traversal"],
-        traversals=_query_traversals(ctx, table),
+        traversals=traversals,
     )
     localization = str(selected / "localization")
     if not seg["horizon_adjusted_source"]:
