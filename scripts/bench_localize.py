@@ -35,8 +35,8 @@ import torch
 from semloc.data.images import load_rgb
 from semloc.data.palette import colorize
 from semloc.data.table import GeoImageTable
-from semloc.index import build_index
 from semloc.io import write_json_atomic
+from semloc.retrieval.index import build_index
 from semloc.zoo.cards import find_card
 from semloc.zoo.localizer import Localizer
 

@@ -28,10 +28,10 @@ from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
 from semloc.descriptors.baselines import describe_table
 from semloc.io import write_json_atomic
-from semloc.metrics import evaluate
-from semloc.mining import compute_descriptors
-from semloc.retrieval import exact_search
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import exact_search
 from semloc.tasks.place_recognition import PlaceRecognitionModule
+from semloc.training.mining import compute_descriptors
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = {"ld_trained": "synthtown_rgb", "sd_trained_gt_masks": "synthtown_seg"}

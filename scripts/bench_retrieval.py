@@ -6,11 +6,11 @@ per place, so that nearest neighbours are meaningful and ANN is not searching no
 the ``--queries`` queries are perturbed database rows (another traversal of the same
 places). Compared, side by side in one process and on the same queries:
 
-- ``exact_search``: :func:`semloc.retrieval.exact_search` (numpy, float64, full sort);
+- ``exact_search``: :func:`semloc.retrieval.search.exact_search` (numpy, float64, full sort);
 - ``torch_exact``: a float32 torch matmul + top-k, the reference the faiss issue was
   measured against (faiss's bundled OpenBLAS can misdetect the CPU unless
   OPENBLAS_CORETYPE is set before import; this script never sets it and records it);
-- ``faiss_flat``, ``hnsw``, ``ivfpq``: :func:`semloc.index.build_index` kinds, default
+- ``faiss_flat``, ``hnsw``, ``ivfpq``: :func:`semloc.retrieval.index.build_index` kinds, default
   parameters, plus HNSW and IVF-PQ at a second query-time setting (``efSearch``,
   ``nprobe``) to show the speed / recall trade-off.
 
@@ -33,9 +33,9 @@ import faiss
 import numpy as np
 import torch
 
-from semloc.index import DescriptorIndex, build_index, recall_vs_exact
 from semloc.io import write_json_atomic
-from semloc.retrieval import SearchResult, exact_search
+from semloc.retrieval.index import DescriptorIndex, build_index, recall_vs_exact
+from semloc.retrieval.search import SearchResult, exact_search
 
 REPO = Path(__file__).resolve().parents[1]
 K = 10

@@ -36,10 +36,9 @@ from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.handcrafted import class_ratio_pyramid
-from semloc.evaluation import database_and_queries
 from semloc.io import write_json_atomic
-from semloc.metrics import evaluate
-from semloc.retrieval import exact_search
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import exact_search
 from semloc.tasks.segmentation import SegmentationModule
 from semloc.weak import (
     adjust_dataset,
@@ -154,7 +153,7 @@ def mask_lookup(table: GeoImageTable) -> dict[str, Path]:
 
 def downstream_recall(table: GeoImageTable, masks: dict[str, dict[str, Path]]) -> dict:
     """Recall@5 of the Eq. 3.1 descriptor on the test split, from each model's masks."""
-    database, queries = database_and_queries(table, "test")
+    database, queries = table.database_and_queries("test")
     out = {}
     for name, lookup in masks.items():
 

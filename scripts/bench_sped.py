@@ -30,13 +30,13 @@ from semloc.data.datasets import GeoImageDataset, build_transform
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
-from semloc.hybrid import fuse, select_w
 from semloc.io import write_json_atomic
-from semloc.metrics import evaluate
-from semloc.mining import compute_descriptors
-from semloc.retrieval import SearchResult, exact_search
+from semloc.retrieval.hybrid import fuse, select_w
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import SearchResult, exact_search
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 from semloc.tasks.segmentation import SegmentationModule
+from semloc.training.mining import compute_descriptors
 
 REPO = Path(__file__).resolve().parents[1]
 NETVLAD_SIZE = (120, 160)  # as trained on SynthTown

@@ -36,7 +36,7 @@ from semloc.data.datasets import mask_path
 from semloc.data.readers import read_dataset
 from semloc.data.synthtown import generate
 from semloc.io import write_json_atomic, write_with_atomic
-from semloc.projection import add_pca
+from semloc.training.projection import add_pca
 from semloc.zoo.bundle import bundle_digest, bundle_size, read_yaml, write_yaml
 from semloc.zoo.cards import REPO_ZOO
 from semloc.zoo.evaluate import evaluate_model

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from semloc.errors import SemlocInputError
+from semloc.training.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
 
 USER_ERROR = 2
 
@@ -93,7 +94,7 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
-    from semloc.pipeline import evaluate_and_report
+    from semloc.reporting.evaluation_report import evaluate_and_report
 
     out = ensure_writable_dir(Path(args.out))
     report = evaluate_and_report(Path(args.data), args.methods, out, split=args.split)
@@ -101,7 +102,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def _cmd_extract(args: argparse.Namespace) -> None:
-    from semloc.extract import extract_store
+    from semloc.tasks.extract import extract_store
 
     out = ensure_writable_dir(Path(args.out))
     stores = extract_store(
@@ -118,7 +119,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
 
 
 def _cmd_pca(args: argparse.Namespace) -> None:
-    from semloc.projection import add_pca
+    from semloc.training.projection import add_pca
 
     print(add_pca(args.ckpt, args.out, args.dim, whiten=not args.no_whiten, data=args.data))
 
@@ -200,7 +201,7 @@ def _add_segment_commands(sub) -> None:
 
 def _cmd_index_build(args: argparse.Namespace) -> None:
     from semloc.descriptors.store import DescriptorStore
-    from semloc.index import build_index
+    from semloc.retrieval.index import build_index
 
     out = Path(args.out)
     ensure_writable_dir(out.parent)
@@ -211,8 +212,8 @@ def _cmd_index_build(args: argparse.Namespace) -> None:
 
 def _cmd_index_search(args: argparse.Namespace) -> None:
     from semloc.descriptors.store import DescriptorStore
-    from semloc.index import DescriptorIndex
     from semloc.io import write_json_atomic
+    from semloc.retrieval.index import DescriptorIndex
 
     index = DescriptorIndex.load(args.index)
     queries = DescriptorStore.open(args.queries)
@@ -329,28 +330,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_pipeline)
     return parser
-
-
-LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
-
-
-def run_lightning_cli(argv: Sequence[str] | None) -> None:
-    """``semloc fit|validate|test|predict --config ...``: Lightning's own CLI over any semloc
-    task (``model.class_path``) and the shared :class:`GeoDataModule`. ``argv`` None
-    reads the command line."""
-    import lightning as L
-    from lightning.pytorch.cli import LightningCLI
-
-    from semloc.data.datamodule import GeoDataModule
-
-    LightningCLI(
-        L.LightningModule,
-        GeoDataModule,
-        subclass_mode_model=True,
-        auto_configure_optimizers=False,
-        save_config_kwargs={"overwrite": True},
-        args=None if argv is None else list(argv),
-    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -4,7 +4,7 @@ import pytest
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import EARTH_RADIUS_M
-from semloc.hybrid import (
+from semloc.retrieval.hybrid import (
     equalise_histogram,
     fuse,
     fuse_linear,
@@ -12,7 +12,7 @@ from semloc.hybrid import (
     plot_w_ablation,
     select_w,
 )
-from semloc.retrieval import SearchResult
+from semloc.retrieval.search import SearchResult
 
 # --------------------------------------------------------------- the hand-worked example
 # k = 3, two queries. Database indices are arbitrary labels.

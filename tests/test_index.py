@@ -7,8 +7,8 @@ import pytest
 
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
-from semloc.index import INDEX_FILE, DescriptorIndex, build_index, recall_vs_exact
-from semloc.retrieval import SearchResult, exact_search
+from semloc.retrieval.index import INDEX_FILE, DescriptorIndex, build_index, recall_vs_exact
+from semloc.retrieval.search import SearchResult, exact_search
 
 
 def _clustered(n: int, dim: int, seed: int = 0, clusters: int = 20) -> np.ndarray:

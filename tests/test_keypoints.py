@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from semloc.data.table import GeoImageTable
-from semloc.descriptors.keypoints import KeypointIndex, extract_keypoints, keypoint_search
 from semloc.errors import SemlocInputError
-from semloc.metrics import evaluate, positives_from_table
+from semloc.retrieval.keypoints import KeypointIndex, extract_keypoints, keypoint_search
+from semloc.retrieval.metrics import evaluate, positives_from_table
 
 SHAPE = (120, 160)
 

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from semloc.errors import SemlocInputError
-from semloc.losses import triplet_ranking_loss
+from semloc.training.losses import triplet_ranking_loss
 
 # Two tuples in 2-D, margin m = 0.1, squared Euclidean distances (Eq. 3.4):
 # tuple 0: q=(0,0) p=(0.1,0): d2(q,p)=0.01

@@ -5,7 +5,7 @@ import torch
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import EARTH_RADIUS_M, haversine
-from semloc.metrics import (
+from semloc.retrieval.metrics import (
     RecallAtN,
     evaluate,
     is_positive_matrix,
@@ -14,7 +14,7 @@ from semloc.metrics import (
     recall_at_n,
     top1_recall_at_d,
 )
-from semloc.retrieval import exact_search
+from semloc.retrieval.search import exact_search
 
 
 def _lat(north_m: float) -> float:

@@ -7,7 +7,7 @@ from torch import nn
 
 from semloc.errors import SemlocInputError
 from semloc.geo import enu_to_wgs84, pairwise_haversine
-from semloc.mining import HardNegativeMiner, compute_descriptors
+from semloc.training.mining import HardNegativeMiner, compute_descriptors
 
 ORIGIN = (36.72, -4.42)  # Malaga
 TNS_M = 25.0

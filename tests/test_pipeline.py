@@ -12,14 +12,14 @@ import pytest
 from semloc.cli import main
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.metrics import evaluate
 from semloc.pipeline import cache, run_pipeline
 from semloc.pipeline.config import load_config, validate
-from semloc.pipeline.methods import load_results, split_tables
-from semloc.pipeline.outcome import hybrid_gains
 from semloc.pipeline.stages import STAGE_NAMES
 from semloc.pipeline.training import dotted_arguments
-from semloc.report import compact_summary
+from semloc.reporting.pipeline_report import hybrid_gains
+from semloc.reporting.report import compact_summary
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import load_results
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "pipeline" / "synthtown.yaml"
@@ -200,7 +200,7 @@ def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
         assert all(0.0 <= v <= 1.0 for v in scores["recall@n"].values())
         r = scores["recall@n"]
         assert r["1"] <= r["5"] <= r["10"]
-    _, queries = split_tables(GeoImageTable.load(out / "masks" / "predicted"), "test")
+    _, queries = GeoImageTable.load(out / "masks" / "predicted").database_and_queries("test")
     assert set(report["per_condition"]) == set(queries.df["condition"])
     assert "hybrid_dl" in report["gains"] and "all" in report["gains"]["hybrid_dl"]
     markdown = (out / "report.md").read_text()
@@ -214,7 +214,7 @@ def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
 
 def test_report_numbers_are_the_saved_lists_scored(quick_run):
     out, _ = quick_run
-    database, queries = split_tables(GeoImageTable.load(out / "masks" / "predicted"), "test")
+    database, queries = GeoImageTable.load(out / "masks" / "predicted").database_and_queries("test")
     ranked = load_results(out / "search" / "test")
     report = json.loads((out / "report.json").read_text())
     for method in METHODS:
@@ -266,11 +266,11 @@ def test_pipeline_cli_errors_are_one_line(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------- gallery
 def test_gallery_picks_the_disagreements(synthtown_tiny, tmp_path):
-    from semloc.gallery import disagreements, plot_gallery, top1_correct
     from semloc.geo import pairwise_haversine
+    from semloc.reporting.gallery import disagreements, plot_gallery, top1_correct
 
     table = GeoImageTable.load(synthtown_tiny)
-    database, queries = split_tables(table, "test")
+    database, queries = table.database_and_queries("test")
     # a method that always answers database row 0, and one that answers the true nearest
     metres = pairwise_haversine(queries.latlon(), database.latlon())
     nearest = metres.argmin(axis=1)[:, None]

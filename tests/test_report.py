@@ -5,7 +5,7 @@ import pytest
 from PIL import Image
 
 from semloc.errors import SemlocInputError
-from semloc.report import plot_curves, write_report
+from semloc.reporting.report import plot_curves, write_report
 
 
 def _summary(scale: float, n_queries: int, n_without: int) -> dict:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from semloc.errors import SemlocInputError
-from semloc.retrieval import exact_search
+from semloc.retrieval.search import exact_search
 
 DB = np.array([[0, 0], [3, 0], [0, 4]], dtype=np.float32)
 QUERIES = np.array([[1, 0], [0, 3], [3, 1], [2, 2]], dtype=np.float32)

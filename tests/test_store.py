@@ -11,7 +11,7 @@ from semloc.data.datasets import GeoImageDataset, build_transform
 from semloc.data.readers import read_dataset
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError
-from semloc.extract import extract_store
+from semloc.tasks.extract import extract_store
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 N, DIM = 10, 4

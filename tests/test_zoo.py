@@ -200,10 +200,10 @@ def test_demo_localizer_finds_an_overcast_query_within_25_m():
     localizer = Localizer.load(LOCALIZER)
     result = localizer.localize(SAMPLES / name, k=5)
     assert haversine(result.lat, result.lon, truth[name]["lat"], truth[name]["lon"]) <= 25.0
-    assert len(result.matches) == 5 and set(result.candidates) == {"ld", "sd", "fused"}
+    assert len(result.matches) == 5 and set(result.candidates) == {"ld_netvlad", "sd_netvlad", "hybrid_dl"}
     assert all(len(c) == localizer.k for c in result.candidates.values())
-    assert result.matches[0] == result.candidates["fused"][0]
-    distances = [m.distance for m in result.candidates["ld"]]
+    assert result.matches[0] == result.candidates["hybrid_dl"][0]
+    distances = [m.distance for m in result.candidates["ld_netvlad"]]
     assert distances == sorted(distances)
 
 
@@ -234,7 +234,7 @@ def test_feature_level_localizer_with_a_fusion_network(synthtown_tiny, tmp_path)
     localizer = Localizer.load(out)
     assert localizer.spec["fusion"]["method"] == "feature"
     result = localizer.localize(next((synthtown_tiny / "overcast" / "rgb").glob("*.png")), k=2)
-    assert set(result.candidates) == {"ld", "sd", "fused"} and len(result.matches) == 2
+    assert set(result.candidates) == {"ld_netvlad", "sd_netvlad", "hybrid_dl"} and len(result.matches) == 2
     assert json.loads((out / "metrics.json").read_text())["fused"]["recall@N"]
 
 

@@ -23,10 +23,10 @@ import numpy as np
 import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
-from semloc.callbacks.retrieval_grid import retrieval_grid
 from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES
-from semloc.metrics import evaluate, is_positive_matrix, positives_from_table
-from semloc.retrieval import exact_search
+from semloc.reporting.retrieval_grid import retrieval_grid
+from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
+from semloc.retrieval.search import exact_search
 
 
 class RetrievalValidation(L.Callback):

@@ -131,16 +131,8 @@ class GeoDataModule(L.LightningDataModule):
         hp = self.hparams
         table = read_dataset(self.root, format=hp.format)
         if hp.query_traversals:
-            unknown = set(hp.query_traversals) - set(table.traversals)
-            if unknown:
-                raise SemlocInputError(
-                    f"{table.source}: query_traversals {sorted(unknown)} not in {table.traversals}"
-                )
-            keep = (table.df["role"] == "database") | table.df["traversal"].isin(
-                hp.query_traversals
-            )
-            table = table.subset(keep.to_numpy())
-        if hp.resplit or (table.df["split"] == "").all():
+            table = table.restrict_queries(hp.query_traversals)
+        if hp.resplit or table.needs_split:
             table = assign_geographic_splits(table, gap_m=hp.split_gap_m, variant=hp.split_variant)
         return table
 
@@ -151,17 +143,17 @@ class GeoDataModule(L.LightningDataModule):
         table = self.load_table()
         tuples = self.hparams.train_on == "tuples"
         for split in SPLITS:
-            rows = table.df["split"] == split
+            rows = table.rows_of_split(split)
             if not rows.any():
                 continue
-            sub = table.subset(rows.to_numpy())
-            if {"database", "query"} <= set(sub.df["role"]):
-                self.tables[split] = (sub.select(role="database"), sub.select(role="query"))
+            sub = table.subset(rows)
+            if {"database", "query"} <= set(sub.column("role")):
+                self.tables[split] = sub.database_and_queries()
             elif tuples:
                 raise SemlocInputError(
                     f"{table.source}: split {split!r} needs both database and query images"
                 )
-            labelled = (sub.df["label_path"] != "").to_numpy()
+            labelled = sub.column("label_path") != ""
             if not tuples and labelled.any():
                 self.labelled[split] = sub.subset(labelled)
         if tuples and ("train" not in self.tables or "val" not in self.tables):

@@ -1,4 +1,4 @@
-"""GeoImageTable: the one data contract every reader produces (DESIGN.md).
+"""GeoImageTable: the one data contract every reader produces (docs/architecture.md).
 
 One row per image with columns ``path`` (relative to ``root`` or absolute),
 ``traversal``, ``role`` (``database`` | ``query``), ``lat``/``lon`` (WGS84 degrees,
@@ -15,6 +15,7 @@ import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -232,6 +233,82 @@ class GeoImageTable:
                 f"{self.source}: no images with role={role} traversal={traversal} split={split}"
             )
         return self.subset(mask)
+
+    def database_and_queries(self, split: str | None = None) -> tuple[GeoImageTable, GeoImageTable]:
+        """The ``database`` and ``query`` rows (of ``split`` when given), in table order;
+        raises naming the split when either is empty."""
+        rows = np.ones(len(self.df), dtype=bool) if split is None else self.rows_of_split(split)
+        role = self.df["role"].to_numpy()
+        database, queries = rows & (role == "database"), rows & (role == "query")
+        if not database.any() or not queries.any():
+            where = "" if split is None else f" of split {split!r}"
+            raise SemlocInputError(f"{self.source}: no database or no query images{where}")
+        return self.subset(database), self.subset(queries)
+
+    def rows_of_split(self, split: str) -> np.ndarray:
+        """Boolean mask of the rows of ``split``."""
+        return self.df["split"].to_numpy() == split
+
+    def is_database(self) -> np.ndarray:
+        """Boolean mask of the ``database`` rows."""
+        return self.df["role"].to_numpy() == "database"
+
+    def restrict_queries(self, traversals: Iterable[str]) -> GeoImageTable:
+        """Every database row and the query rows of ``traversals`` (each must exist)."""
+        wanted = list(traversals)
+        unknown = sorted(set(wanted) - set(self.traversals))
+        if unknown:
+            raise SemlocInputError(
+                f"{self.source}: query_traversals {unknown} not in {self.traversals}"
+            )
+        keep = self.is_database() | self.df["traversal"].isin(wanted).to_numpy()
+        return self.subset(keep)
+
+    @property
+    def needs_split(self) -> bool:
+        """True when no row has a split yet. Rows with an empty split in a split table are
+        guard-gap rows, so a split table is never re-cut unless asked (``resplit``)."""
+        return not (self.df["split"] != "").any()
+
+    def query_traversals(self) -> list[str]:
+        """Traversals holding query rows, sorted."""
+        return sorted(self.df.loc[self.df["role"] == "query", "traversal"].unique())
+
+    def has_labels(self) -> bool:
+        """True when every row has a ``label_path``."""
+        return bool((self.df["label_path"] != "").all())
+
+    def column(self, name: str) -> np.ndarray:
+        """The values of column ``name`` as an array, in row order."""
+        return self.df[name].to_numpy()
+
+    def paths(self, column: str = "path") -> list[str]:
+        """The values of a path column as stored (relative or absolute), in row order."""
+        return self.df[column].tolist()
+
+    def absolute(self, column: str = "path") -> list[str]:
+        """The values of a path column as absolute paths (empty values stay empty)."""
+        return [str(self.resolve(p).resolve()) if p else "" for p in self.df[column]]
+
+    def rebased(self, root: Path, paths: list[str], **columns: Any) -> GeoImageTable:
+        """A copy under ``root`` with new image ``paths`` and column values; explicit
+        positives (keyed by image path) are renamed along with the paths."""
+        df = self.df.copy()
+        rename = dict(zip(df["path"], paths, strict=True))
+        df["path"] = paths
+        for name, values in columns.items():
+            df[name] = values
+        positives = None
+        if self.positives is not None:
+            positives = {
+                rename[q]: [rename.get(d, d) for d in dbs] for q, dbs in self.positives.items()
+            }
+        return GeoImageTable(df, root=root, positives=positives, source=self.source)
+
+    def with_absolute_paths(self, root: Path) -> GeoImageTable:
+        """A copy under ``root`` whose ``path`` and ``label_path`` are absolute, so that the
+        table can be saved anywhere and still find its images."""
+        return self.rebased(root, self.absolute("path"), label_path=self.absolute("label_path"))
 
     @property
     def traversals(self) -> list[str]:

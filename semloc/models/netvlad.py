@@ -28,8 +28,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from semloc.errors import SemlocInputError
-from semloc.models._inference import batch_images, evaluation_mode
 from semloc.models.backbones import build_backbone
+from semloc.models.inference import batch_images, evaluation_mode
 from semloc.models.pca import PCAProjection
 
 SECOND_NEAREST_WEIGHT = 0.01  # at init, the 2nd-nearest centroid gets 1/100 of the nearest's weight

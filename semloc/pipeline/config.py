@@ -19,7 +19,8 @@ from typing import Any
 import yaml
 
 from semloc.errors import SemlocInputError
-from semloc.hybrid import FUSION_RULES
+from semloc.retrieval.hybrid import FUSION_RULES
+from semloc.retrieval.methods import SINGLE_METHODS
 
 # section -> field -> (type(s), default); a default of REQUIRED must be given.
 REQUIRED = object()
@@ -60,7 +61,6 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "batch_size": (int, 64),
     },
 }
-SINGLE_METHODS = ("ld_netvlad", "sd_netvlad", "sd_handcrafted", "ld_keypoint", "hybrid_fl")
 
 
 def deep_merge(base: Mapping, update: Mapping) -> dict:

@@ -68,22 +68,16 @@ def _data(ctx: Context) -> Outputs:
 def _split(ctx: Context) -> Outputs:
     from semloc.data.readers import read_dataset
     from semloc.data.splits import assign_geographic_splits, split_summary
-    from semloc.weak._common import absolute, rebuilt
 
     data, source = ctx.cfg["data"], ctx.outputs["data"]
     table = read_dataset(source["root"], format=source["format"])
     if data["query_traversals"]:
-        keep = (table.df["role"] == "database") | table.df["traversal"].isin(
-            data["query_traversals"]
-        )
-        table = table.subset(keep.to_numpy())
-    if data["resplit"] or (table.df["split"] == "").any():
+        table = table.restrict_queries(data["query_traversals"])
+    if data["resplit"] or table.needs_split:
         table = assign_geographic_splits(
             table, gap_m=data["split_gap_m"], variant=data["split_variant"]
         )
-    table = rebuilt(
-        table, ctx.folder, absolute(table, "path"), label_path=absolute(table, "label_path")
-    )
+    table = table.with_absolute_paths(ctx.folder)
     table.save(ctx.folder / "manifest.csv")
     write_json_atomic(ctx.folder / "split_summary.json", split_summary(table))
     return {"table": str(ctx.folder)}
@@ -102,7 +96,7 @@ def _teacher(ctx: Context) -> Outputs:
 
 def _query_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
     chosen = ctx.cfg["segmentation"]["query_traversals"]
-    return chosen or sorted(table.df.loc[table.df["role"] == "query", "traversal"].unique())
+    return chosen or table.query_traversals()
 
 
 def _pseudo_labels(ctx: Context) -> Outputs:
@@ -192,7 +186,7 @@ def _netvlad(part: str) -> Callable[[Context], Outputs]:
 
 
 def _stores(ctx: Context) -> Outputs:
-    from semloc.extract import extract_store
+    from semloc.tasks.extract import extract_store
 
     batch = ctx.cfg["evaluation"]["batch_size"]
     out = {}
@@ -212,8 +206,9 @@ def _fusion(ctx: Context) -> Outputs:
 
 
 def _search(ctx: Context) -> Outputs:
-    from semloc.hybrid import select_w
-    from semloc.pipeline.methods import fused, save_results, search_split, split_tables, top
+    from semloc.pipeline.methods import fused, search_split, top
+    from semloc.retrieval.hybrid import select_w
+    from semloc.retrieval.search import save_results
 
     ev = ctx.cfg["evaluation"]
     table = GeoImageTable.load(ctx.outputs["masks"]["table"])  # label_path: predicted masks
@@ -221,8 +216,8 @@ def _search(ctx: Context) -> Outputs:
         split: search_split(table, split, ctx.outputs, ctx.cfg["keypoint"], ev["batch_size"])
         for split in ("val", "test")
     }
-    db_val, q_val = split_tables(table, "val")
-    ks = {split: min(ev["k"], len(split_tables(table, split)[0])) for split in results}
+    db_val, q_val = table.database_and_queries("val")
+    ks = {split: min(ev["k"], len(table.database_and_queries(split)[0])) for split in results}
     hybrids = {}
     for name, pair in ctx.cfg["hybrid"]["pairs"].items():
         (ld, sd), rule = pair["inputs"], pair["rule"]
@@ -241,7 +236,7 @@ def _search(ctx: Context) -> Outputs:
 
 
 def _report(ctx: Context) -> Outputs:
-    from semloc.pipeline.outcome import write_pipeline_report
+    from semloc.reporting.pipeline_report import write_pipeline_report
 
     report = write_pipeline_report(ctx.cfg, ctx.outputs, ctx.out)
     return {"report": str(report)}

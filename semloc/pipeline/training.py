@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from semloc.errors import SemlocInputError
+from semloc.training.lightning_cli import run_lightning_cli
 
 LOG_NAME = "tb"
 
@@ -52,8 +53,6 @@ def best_checkpoint(folder: Path) -> Path:
 def fit(section: Mapping[str, Any], folder: Path, overrides: Mapping[str, Any]) -> Path:
     """``semloc fit`` of ``section["config"]`` with its overrides and ``overrides``; resumes
     from the stage's ``last.ckpt`` when one exists. Returns the best checkpoint."""
-    from semloc.cli import run_lightning_cli
-
     placement = {
         "trainer": {
             "default_root_dir": str(folder),

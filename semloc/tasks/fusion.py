@@ -22,10 +22,10 @@ from torch import Tensor
 
 from semloc.data.datamodule import GeoDataModule
 from semloc.errors import SemlocInputError
-from semloc.losses import triplet_ranking_loss
-from semloc.mining import HardNegativeMiner, MinedTuple
 from semloc.models.fusion import FusionNet
 from semloc.tasks.retrieval_task import RetrievalTask
+from semloc.training.losses import triplet_ranking_loss
+from semloc.training.mining import HardNegativeMiner, MinedTuple
 
 Variant = Literal["thesis", "compact"]
 VARIANTS = {"thesis": FusionNet.thesis, "compact": FusionNet.compact}

@@ -19,8 +19,6 @@ import torch
 from semloc.data.datamodule import GeoDataModule
 from semloc.errors import SemlocInputError
 from semloc.io import write_with_atomic
-from semloc.losses import triplet_ranking_loss
-from semloc.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
 from semloc.models import (
     build_place_recognition_net,
     fit_pca,
@@ -28,6 +26,8 @@ from semloc.models import (
     sample_local_features,
 )
 from semloc.tasks.retrieval_task import RetrievalTask
+from semloc.training.losses import triplet_ranking_loss
+from semloc.training.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
 
 MINER_KEY = "semloc_miner"
 

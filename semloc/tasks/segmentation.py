@@ -29,12 +29,12 @@ from torch import Tensor, nn
 from torchmetrics import MetricCollection
 from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardIndex
 
-from semloc.callbacks.segmentation_grid import segmentation_panel
 from semloc.data.datamodule import LABELLED
 from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
 from semloc.errors import SemlocInputError
 from semloc.models.segmentation import build_deeplabv3plus
+from semloc.reporting.panels import segmentation_panel
 from semloc.tasks.retrieval_task import RetrievalTask
 
 Optimizer = Literal["adamw", "sgd"]

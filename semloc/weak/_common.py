@@ -68,7 +68,7 @@ def table_id(table: GeoImageTable) -> str:
 def output_keys(table: GeoImageTable) -> list[str]:
     """Each row's :func:`~semloc.data.images.mirrored_key`, to mirror under an output folder."""
     keys = []
-    for path in table.df["path"]:
+    for path in table.paths():
         key = mirrored_key(path, table.root)
         if ".." in key.parts:
             raise SemlocInputError(f"{table.source}: image path {path!r} leaves the dataset folder")
@@ -81,36 +81,13 @@ def output_keys(table: GeoImageTable) -> list[str]:
 
 def require_labels(table: GeoImageTable, purpose: str) -> None:
     """Raise naming the first rows whose ``label_path`` is empty."""
-    missing = np.flatnonzero((table.df["label_path"] == "").to_numpy())
+    missing = np.flatnonzero(table.column("label_path") == "")
     if len(missing):
         rows = ", ".join(str(i) for i in missing[:5]) + (" ..." if len(missing) > 5 else "")
         raise SemlocInputError(
             f"{table.source}: field 'label_path' is empty in rows {rows} ({len(missing)} rows); "
             f"{purpose} needs labelled images"
         )
-
-
-def absolute(table: GeoImageTable, column: str) -> list[str]:
-    """The values of a path column as absolute paths (empty values stay empty)."""
-    return [str(table.resolve(p).resolve()) if p else "" for p in table.df[column]]
-
-
-def rebuilt(table: GeoImageTable, root: Path, paths: list[str], **columns: Any) -> GeoImageTable:
-    """A copy of ``table`` under ``root`` with new image ``paths`` and column values.
-
-    Explicit positives (keyed by image path) are renamed along with the paths.
-    """
-    df = table.df.copy()
-    rename = dict(zip(df["path"], paths, strict=True))
-    df["path"] = paths
-    for name, values in columns.items():
-        df[name] = values
-    positives = None
-    if table.positives is not None:
-        positives = {
-            rename[q]: [rename.get(d, d) for d in dbs] for q, dbs in table.positives.items()
-        }
-    return GeoImageTable(df, root=root, positives=positives, source=table.source)
 
 
 def training_table(df: pd.DataFrame, root: Path, source: str) -> GeoImageTable:

@@ -36,7 +36,6 @@ from semloc.errors import SemlocInputError
 from semloc.weak._common import (
     output_keys,
     prepare_output,
-    rebuilt,
     refuse_same_folder,
     require_labels,
     save_png,
@@ -94,7 +93,7 @@ def table_horizon(table: GeoImageTable, max_images: int | None = None) -> float:
 
     ``max_images`` evenly spaced rows are used when given (enough for a median).
     """
-    paths = [p for p in table.df["label_path"] if p]
+    paths = [p for p in table.paths("label_path") if p]
     if not paths:
         raise SemlocInputError(f"{table.source}: field 'label_path' is empty in every row")
     if max_images is not None and len(paths) > max_images:
@@ -238,7 +237,7 @@ def adjust_dataset(
     resume = prepare_output(out, ECHO, echo)
     keys = output_keys(source)
     images, labels = [f"rgb/{k}" for k in keys], [f"labels/{k}" for k in keys]
-    rows = zip(source.df["path"], source.df["label_path"], images, labels, strict=True)
+    rows = zip(source.paths(), source.paths("label_path"), images, labels, strict=True)
     with Progress(console=Console(stderr=True), disable=not progress, transient=True) as bar:
         for path, label_path, image_out, label_out in bar.track(list(rows), description="horizon"):
             if resume and (out / image_out).is_file() and (out / label_out).is_file():
@@ -252,6 +251,6 @@ def adjust_dataset(
             )
             save_png(out / image_out, image)
             save_png(out / label_out, label)
-    adjusted = rebuilt(source, out, images, label_path=labels)
+    adjusted = source.rebased(out, images, label_path=labels)
     adjusted.save(out / "manifest.csv")
     return adjusted

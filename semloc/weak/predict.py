@@ -44,10 +44,8 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError, require_file
 from semloc.io import write_text_atomic
 from semloc.weak._common import (
-    absolute,
     output_keys,
     prepare_output,
-    rebuilt,
     refuse_same_folder,
     save_png,
     table_id,
@@ -197,7 +195,7 @@ def _predicted_rows(out: Path, table: GeoImageTable, keys: list[str]) -> set[str
     logged = set(read_confidence(log)["path"]) if log.is_file() else set()
     return {
         path
-        for path, key in zip(table.df["path"], keys, strict=True)
+        for path, key in zip(table.paths(), keys, strict=True)
         if path in logged and (out / "labels" / key).is_file() and (out / "colour" / key).is_file()
     }
 
@@ -243,7 +241,7 @@ def predict_masks(
         refuse_same_folder(out, Path(data))
         data = read_dataset(data)
     wanted = _wanted_rows(data, traversals)
-    table = rebuilt(data, out, absolute(data, "path"), gt_label_path=absolute(data, "label_path"))
+    table = data.rebased(out, data.absolute("path"), gt_label_path=data.absolute("label_path"))
     keys = output_keys(data)
     echo = {
         "data": table_id(data),
@@ -253,7 +251,7 @@ def predict_masks(
     log = _ConfidenceLog(out / CONFIDENCE_FILE, restart=not prepare_output(out, ECHO, echo))
     try:
         done = _predicted_rows(out, table, keys)
-        todo = np.flatnonzero(wanted & ~table.df["path"].isin(done).to_numpy()).tolist()
+        todo = np.flatnonzero(wanted & ~np.isin(table.paths(), list(done))).tolist()
         if todo and model is None:
             model = load_segmentation_model(checkpoint)
         columns = (TextColumn("segment"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
@@ -282,7 +280,7 @@ def _wanted_rows(table: GeoImageTable, traversals: Iterable[str] | None) -> np.n
     unknown = sorted(set(traversals) - set(table.traversals))
     if unknown:
         raise SemlocInputError(f"{table.source}: unknown traversal(s) {', '.join(unknown)}")
-    return table.df["traversal"].isin(traversals).to_numpy()
+    return np.isin(table.column("traversal"), traversals)
 
 
 def _at_size(probs: Tensor, size: tuple[int, int]) -> Tensor:
@@ -296,11 +294,13 @@ def _finish(out: Path, table: GeoImageTable, keys: list[str]) -> GeoImageTable:
     """Rewrite ``confidence.csv`` in table order and write the manifest."""
     done = _predicted_rows(out, table, keys)
     confidence = read_confidence(out / CONFIDENCE_FILE).set_index("path")
-    order = [p for p in table.df["path"] if p in done]
+    order = [p for p in table.paths() if p in done]
     write_text_atomic(
         out / CONFIDENCE_FILE, confidence.loc[order].reset_index().to_csv(index=False)
     )
-    predicted = table.df["path"].isin(done).to_numpy()
-    table.df["label_path"] = np.where(predicted, [f"labels/{k}" for k in keys], "")
+    predicted = np.isin(table.paths(), list(done))
+    table = table.rebased(
+        out, table.paths(), label_path=np.where(predicted, [f"labels/{k}" for k in keys], "")
+    )
     table.save(out / "manifest.csv")
     return table

@@ -16,10 +16,8 @@ import pandas as pd
 
 from semloc.data.table import GeoImageTable
 from semloc.weak._common import (
-    absolute,
     prepare_output,
     random_split,
-    rebuilt,
     refuse_same_folder,
     require_labels,
     table_id,
@@ -56,18 +54,15 @@ def build_retrain2(
     source = GeoImageTable.load(adjusted_source_dir)
     for table in (pseudo, source):
         require_labels(table, "the Retrained-2 training set")
-    pseudo = rebuilt(
-        pseudo, out, absolute(pseudo, "path"), label_path=absolute(pseudo, "label_path")
-    )
-    source = rebuilt(
-        source,
+    pseudo = pseudo.with_absolute_paths(out)
+    source = source.rebased(
         out,
-        absolute(source, "path"),
-        label_path=absolute(source, "label_path"),
+        source.absolute("path"),
+        label_path=source.absolute("label_path"),
         split=random_split(len(source), train_fraction, seed),
         origin="source",
         role="query",
-        source_role=source.df["role"],
+        source_role=source.column("role"),
     )
     echo = {
         "retrain1": table_id(pseudo),

@@ -43,7 +43,6 @@ from semloc.errors import SemlocInputError
 from semloc.geo import haversine
 from semloc.io import write_text_atomic
 from semloc.weak._common import (
-    absolute,
     prepare_output,
     random_split,
     refuse_same_folder,
@@ -177,7 +176,7 @@ def select_pseudo_labels(
     for name, rows in candidates.groupby("traversal", sort=False):
         separation = min_separation
         if separation is None:
-            route = table.df[table.df["traversal"] == name]
+            route = table.select(traversal=name).df
             separation = _route_span(route, gps) / (2 * per_traversal)
         ranked = np.lexsort((-rows["coverage"].to_numpy(), -rows["mean_max_prob"].to_numpy()))
         positions = rows[["lat", "lon"]] if gps else rows[["frame"]]
@@ -198,7 +197,7 @@ def select_pseudo_labels(
     splits = random_split(len(picked), train_fraction, seed)
     training = _training_set(table, picked, splits, out)
     localization = _localization_table(table, picked, out / LOCALIZATION_DIR)
-    record = candidates.loc[picked].assign(source_split=table.df.loc[picked, "split"], split=splits)
+    record = candidates.loc[picked].assign(source_split=table.column("split")[picked], split=splits)
     columns = [*RECORD_COLUMNS, "mean_max_prob", "mean_entropy", "coverage"]
     write_text_atomic(out / SELECTED_FILE, record[columns].to_csv(index=False))
     training.save(out / "manifest.csv")
@@ -212,8 +211,8 @@ def _training_set(
     """The picked rows with their pseudo labels (absolute paths) and train/val split."""
     training = table.subset(picked)
     df = training.df.assign(
-        label_path=absolute(training, "label_path"),
-        source_split=training.df["split"],
+        label_path=training.absolute("label_path"),
+        source_split=training.column("split"),
         split=splits,
         origin="pseudo",
     )
@@ -225,5 +224,5 @@ def _localization_table(table: GeoImageTable, picked: list[int], root: Path) -> 
     keep = np.ones(len(table), dtype=bool)
     keep[picked] = False
     rest = table.subset(keep)
-    df = rest.df.assign(label_path=rest.df["gt_label_path"]).drop(columns="gt_label_path")
+    df = rest.df.assign(label_path=rest.column("gt_label_path")).drop(columns="gt_label_path")
     return GeoImageTable(df, root=root, positives=rest.positives, source=str(root))

@@ -16,8 +16,8 @@ import numpy as np
 
 from semloc.data.datamodule import GeoDataModule
 from semloc.data.table import GeoImageTable
-from semloc.metrics import DEFAULT_RADIUS_M, evaluate
-from semloc.retrieval import exact_search
+from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
+from semloc.retrieval.search import exact_search
 from semloc.zoo.model import ZooModel
 
 _IGNORED = {"root", "generate", "generate_seed", "query_traversals", "descriptor_stores"}

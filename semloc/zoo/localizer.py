@@ -3,7 +3,7 @@
 The full online path of the thesis (Fig. 3.1): segment the query (DeepLabV3+), describe
 it twice (LD: NetVLAD on the photograph; SD: NetVLAD on the colour-coded segmentation),
 search both descriptors in the prior map's faiss indexes, and fuse the two top-``K``
-lists, at decision level (Eq. 3.6, :func:`semloc.hybrid.fuse`, weight ``W``) or at
+lists, at decision level (Eq. 3.6, :func:`semloc.retrieval.hybrid.fuse`, weight ``W``) or at
 feature level (a Hybrid-VL_FL fusion network on ``[SD || LD]`` with its own index). The
 estimate is the position of the best fused match.
 
@@ -44,11 +44,12 @@ from semloc.data.palette import colorize
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
-from semloc.hybrid import fuse, select_w
-from semloc.index import DescriptorIndex, build_index
 from semloc.io import write_json_atomic, write_with_atomic
-from semloc.metrics import DEFAULT_RADIUS_M, evaluate
-from semloc.retrieval import SearchResult
+from semloc.retrieval.hybrid import fuse, select_w
+from semloc.retrieval.index import DescriptorIndex, build_index
+from semloc.retrieval.methods import LOCALIZER_LISTS, localizer_fused_name
+from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
+from semloc.retrieval.search import SearchResult
 from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bundle
 from semloc.zoo.cards import resolve_bundle
 from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
@@ -83,7 +84,9 @@ class Match:
 @dataclass(frozen=True)
 class Localization:
     """Where one query was taken: the best fused match's position, the top matches, and
-    each method's own candidates (``ld``, ``sd``, ``fused``: the top-``K`` lists)."""
+    each method's own candidates (the top-``K`` lists by their names in
+    :mod:`semloc.retrieval.methods`: ``ld_netvlad``, ``sd_netvlad`` and ``hybrid_dl`` or
+    ``hybrid_fl``)."""
 
     lat: float
     lon: float
@@ -187,7 +190,7 @@ class Localizer:
             _check_index(indexes[method], model, index_dir)
         table = GeoImageTable.load(_inside(folder, spec["map"]["table"], where), check_files=False)
         for method, index in indexes.items():
-            if index.meta["paths"] != table.df["path"].tolist():
+            if index.meta["paths"] != table.paths():
                 raise SemlocInputError(f"{where}: the {method} index rows are not the map's rows")
         reference = None
         if spec["fusion"]["method"] == "decision":
@@ -241,12 +244,20 @@ class Localizer:
         if not 1 <= k <= self.k:
             raise SemlocInputError(f"k={k} must be between 1 and the bundle's list length {self.k}")
         found = self.search(self.describe(images))
+        names = LOCALIZER_LISTS | {"fused": self.fused_name}
         out = []
         for row in range(len(found["fused"].indices)):
-            candidates = {name: self._matches(r, row, self.k) for name, r in found.items()}
-            best = candidates["fused"][0]
-            out.append(Localization(best.lat, best.lon, candidates["fused"][:k], candidates))
+            candidates = {names[key]: self._matches(r, row, self.k) for key, r in found.items()}
+            best = candidates[self.fused_name][0]
+            out.append(
+                Localization(best.lat, best.lon, candidates[self.fused_name][:k], candidates)
+            )
         return out
+
+    @property
+    def fused_name(self) -> str:
+        """The registry name of the fused list (``hybrid_dl`` or ``hybrid_fl``)."""
+        return localizer_fused_name(self.spec["fusion"]["method"] == "feature")
 
     def localize(self, image: ImageInput, k: int = 5) -> Localization:
         """Where one image (a path, PIL image, array or ``(3, H, W)`` tensor) was taken."""
@@ -278,7 +289,7 @@ def _read_reference(path: Path) -> dict[str, SearchResult]:
 # -------------------------------------------------------------------------- building
 def _describe_table(models: dict[str, ZooModel], table: GeoImageTable) -> dict[str, np.ndarray]:
     """Descriptors of every row of ``table`` (images read from its folder), batch by batch."""
-    paths = [table.resolve(p) for p in table.df["path"]]
+    paths = [table.resolve(p) for p in table.paths()]
     chunks = [
         describe_queries(
             models["segmentation"],
@@ -304,7 +315,7 @@ def _write_map(
             "model_hash": model.weights_sha256,
             "modality": model.modality,
             "traversal": table.traversals,
-            "paths": table.df["path"].tolist(),
+            "paths": table.paths(),
             "normalisation": model.spec["descriptor"].get("normalisation", "none"),
         }
         with DescriptorStoreWriter(tmp / "map" / name, len(vectors), vectors.shape[1], meta) as w:
@@ -318,11 +329,11 @@ def _write_thumbnails(table: GeoImageTable, target: Path, height: int) -> list[i
     """A JPEG atlas of the map images, ``THUMB_COLUMNS`` per row; returns the (h, w) size."""
     from semloc.data.images import load_rgb
 
-    first = load_rgb(table.resolve(table.df["path"].iloc[0]))
+    first = load_rgb(table.resolve(table.paths()[0]))
     size = (height, max(1, round(height * first.shape[1] / first.shape[0])))
     rows = -(-len(table) // THUMB_COLUMNS)
     atlas = Image.new("RGB", (size[1] * THUMB_COLUMNS, size[0] * rows))
-    for i, path in enumerate(table.df["path"]):
+    for i, path in enumerate(table.paths()):
         thumb = Image.fromarray(load_rgb(table.resolve(path))).resize(
             size[::-1], Image.Resampling.BILINEAR
         )
@@ -367,7 +378,7 @@ def export_localizer(
     The map is every database image of ``data`` (or of ``traversals``), described by the
     online path itself, so that map and query descriptors always agree. The geographic
     split of the LD model's training (its ``training.yaml``) gives the validation queries,
-    on which ``W`` is chosen (:func:`semloc.hybrid.select_w`) unless given, and whose
+    on which ``W`` is chosen (:func:`semloc.retrieval.hybrid.select_w`) unless given, and whose
     top-``k`` lists become the fusion reference; the test queries are scored for
     ``metrics.json``. ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``)
     switches to feature-level fusion.

@@ -21,7 +21,7 @@ from torch import Tensor, nn
 
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
 from semloc.errors import SemlocInputError
-from semloc.models._inference import evaluation_mode
+from semloc.models.inference import evaluation_mode
 from semloc.zoo.architectures import ARCHITECTURES, build_network
 from semloc.zoo.bundle import read_yaml, verify_bundle
 from semloc.zoo.cards import resolve_bundle

@@ -1,18 +1,22 @@
 """Nearest-neighbour search over descriptor stores (the kNN matching step of thesis Section 3.3).
 
-For now only exact brute-force search; faiss indexes (PCA, HNSW, IVF-PQ) come later
-and must keep the same :class:`SearchResult` contract.
+Exact brute-force search; the faiss indexes of :mod:`semloc.retrieval.index` (PCA, HNSW,
+IVF-PQ) keep the same :class:`SearchResult` contract. Ranked lists are saved as one
+``<method>.npz`` per method (:func:`save_results`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from semloc.errors import SemlocInputError
+from semloc.io import write_with_atomic
 
 Metric = Literal["l2", "cosine"]
 METRICS = ("l2", "cosine")
@@ -123,3 +127,24 @@ def exact_search(
         indices[rows] = order
         distances[rows] = np.sqrt(best) if metric == "l2" else best
     return SearchResult(indices=indices, distances=distances)
+
+
+def save_results(results: Mapping[str, SearchResult], folder: Path) -> None:
+    """One ``<method>.npz`` (indices, distances) per method in ``folder`` (atomic writes)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for method, r in results.items():
+
+        def write(path: Path, r: SearchResult = r) -> None:
+            with path.open("wb") as f:
+                np.savez(f, indices=r.indices, distances=r.distances)
+
+        write_with_atomic(folder / f"{method}.npz", write)
+
+
+def load_results(folder: Path) -> dict[str, SearchResult]:
+    """The results :func:`save_results` wrote, by method name."""
+    out = {}
+    for path in sorted(folder.glob("*.npz")):
+        with np.load(path) as z:
+            out[path.stem] = SearchResult(z["indices"], z["distances"])
+    return out

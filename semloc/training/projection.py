@@ -16,10 +16,10 @@ import torch
 
 from semloc.data.datamodule import GeoDataModule
 from semloc.errors import SemlocInputError, require_file
-from semloc.extract import datamodule_settings
 from semloc.io import write_with_atomic
-from semloc.mining import compute_descriptors
+from semloc.tasks.extract import datamodule_settings
 from semloc.tasks.place_recognition import PlaceRecognitionModule
+from semloc.training.mining import compute_descriptors
 
 # training state that no longer matches a model with a projection
 _DROPPED_KEYS = ("optimizer_states", "lr_schedulers", "loops", "callbacks", "semloc_miner")

@@ -8,7 +8,7 @@ in the database can never be localized and counts as a failure (their number is
 reported as ``n_without_positive``).
 
 Ranked retrieval results are ``(m, k)`` arrays of database row indices, one row
-per query, best first (see :class:`semloc.retrieval.SearchResult`); negative
+per query, best first (see :class:`semloc.retrieval.search.SearchResult`); negative
 entries (faiss's "no result") never count as a hit.
 """
 
@@ -47,10 +47,10 @@ def _explicit_positives(queries: GeoImageTable, database: GeoImageTable) -> list
     for table in (queries, database):
         for q, dbs in (table.positives or {}).items():
             merged.setdefault(q, set()).update(dbs)
-    row = {path: i for i, path in enumerate(database.df["path"])}
+    row = {path: i for i, path in enumerate(database.paths())}
     return [
         np.array(sorted(row[d] for d in merged.get(q, ()) if d in row), dtype=np.int64)
-        for q in queries.df["path"]
+        for q in queries.paths()
     ]
 
 
@@ -221,7 +221,7 @@ def evaluate(
     result = _summary(hits, has_positive, errors, ns, ds)
     result["radius_m"] = float(radius_m)
     result["per_condition"] = {}
-    conditions = queries.df["condition"].to_numpy()
+    conditions = queries.column("condition")
     for condition in dict.fromkeys(conditions):
         rows = conditions == condition
         sub_errors = None if errors is None else errors[rows]

@@ -2,7 +2,7 @@
 
 The database is every ``database`` row (optionally of one split); queries are every
 ``query`` row of the same split. Results are the dictionaries of
-:func:`semloc.metrics.evaluate`, keyed by method name, ready for the report. (The
+:func:`semloc.retrieval.metrics.evaluate`, keyed by method name, ready for the report. (The
 learnt methods and the hybrids are scored by the pipeline, :mod:`semloc.pipeline`.)
 """
 
@@ -12,17 +12,10 @@ from collections.abc import Sequence
 
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
-from semloc.metrics import evaluate
-from semloc.retrieval import exact_search
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import exact_search
 
 MAX_N = 20  # Recall@N is reported for N = 1..20 (thesis Section 4.1)
-
-
-def database_and_queries(
-    table: GeoImageTable, split: str | None = None
-) -> tuple[GeoImageTable, GeoImageTable]:
-    """The database and query tables of ``split`` (all rows with a split when None)."""
-    return table.select(role="database", split=split), table.select(role="query", split=split)
 
 
 def evaluate_methods(
@@ -33,7 +26,7 @@ def evaluate_methods(
     progress: bool = True,
 ) -> dict[str, dict]:
     """Recall@N / Top-1 recall@D of each baseline method, overall and per query condition."""
-    database, queries = database_and_queries(table, split)
+    database, queries = table.database_and_queries(split)
     k = min(MAX_N, len(database))
     results = {}
     for method in methods:

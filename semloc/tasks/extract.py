@@ -29,7 +29,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError, require_file
-from semloc.models._inference import evaluation_mode
+from semloc.models.inference import evaluation_mode
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 DATAMODULE_KEY = "datamodule_hyper_parameters"
@@ -139,10 +139,10 @@ def _extract_one(
     progress: Progress,
 ) -> Path:
     """Write (or resume, or keep when already complete) the store of one traversal."""
-    name = str(table.df["traversal"].iloc[0])
+    name = table.traversals[0]
     npy_path, _ = store_files(out / name)
     dim = module.net.descriptor_dim
-    meta = {**meta, "traversal": name, "paths": table.df["path"].tolist()}
+    meta = {**meta, "traversal": name, "paths": table.paths()}
     if _is_current(npy_path, dim, meta):
         return npy_path
     dataset = datamodule.dataset(table)

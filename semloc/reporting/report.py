@@ -1,7 +1,7 @@
 """Evaluation reports: JSON numbers, a Markdown table per condition, and the Section 4.1 plots.
 
 ``results`` maps a method name (``LD-VL``, ``SD-VL``, ``Hybrid-VL``...) to the output
-of :func:`semloc.metrics.evaluate`. The plots mirror the thesis figures: Recall@N
+of :func:`semloc.retrieval.metrics.evaluate`. The plots mirror the thesis figures: Recall@N
 against N (e.g. Fig. 4.7) and Top-1 recall@D against D in metres (e.g. Fig. 4.6),
 one panel for all queries and one per query condition.
 """
@@ -129,7 +129,7 @@ def _markdown(
 
 
 def compact_summary(summary: Mapping) -> dict:
-    """The headline numbers of one :func:`semloc.metrics.evaluate` summary: Recall@1/5/10
+    """The headline numbers of one :func:`semloc.retrieval.metrics.evaluate` summary: Recall@1/5/10
     and Top-1 recall@5/10/25/50 m, keyed by strings (the stable report.json schema)."""
     recall, top1 = _curve(summary["recall@N"]), _curve(summary.get("top1_recall@D", {}))
     out = {"recall@n": {str(n): recall[n] for n in TABLE_NS if n in recall}}
@@ -160,7 +160,7 @@ def write_report(
 ) -> Path:
     """Write ``report.json``, ``report.md`` and the Recall@N / Top-1 recall@D PNGs to ``out_dir``.
 
-    ``results`` is ``{method: semloc.metrics.evaluate(...) output}``. The Markdown has
+    ``results`` is ``{method: semloc.retrieval.metrics.evaluate(...) output}``. The Markdown has
     one table per panel (all queries, then each condition): method x Recall@1/5/10
     and Top-1 recall@25m (thesis Section 4.1), with the query counts, followed by links
     to the plots and to the extra ``images`` (``{caption: path}``, linked relative to

@@ -14,12 +14,12 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from semloc.data.table import GeoImageTable
-from semloc.gallery import disagreements, plot_gallery, top1_correct
-from semloc.hybrid import plot_w_ablation
-from semloc.metrics import evaluate
-from semloc.pipeline.config import SINGLE_METHODS
-from semloc.pipeline.methods import load_results, split_tables
-from semloc.report import MISSING, summary_schema, write_report
+from semloc.reporting.gallery import disagreements, plot_gallery, top1_correct
+from semloc.reporting.report import MISSING, summary_schema, write_report
+from semloc.retrieval.hybrid import plot_w_ablation
+from semloc.retrieval.methods import SINGLE_METHODS
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import load_results
 
 RULE_NAMES = {"eq3.6": "Eq. 3.6", "linear": "the linear fusion W·D_SD + (1−W)·D_LD"}
 HEADLINE = (("recall@n", "1", "Recall@1"), ("top1_recall@d", "5", "Top-1 recall@5m"))
@@ -83,7 +83,7 @@ def _galleries(
     rows: int,
 ) -> dict[str, Path]:
     """Per hybrid: queries its LD input fails and it gets right, and the reverse."""
-    database, queries = split_tables(table, "test")
+    database, queries = table.database_and_queries("test")
     images = {}
     for name, h in hybrids.items():
         ld = h["inputs"][0]
@@ -102,7 +102,7 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
     """Score every method's saved test lists and write ``out/report.{md,json}`` with figures."""
     ev = cfg["evaluation"]
     table = GeoImageTable.load(outputs["masks"]["table"])
-    database, queries = split_tables(table, "test")
+    database, queries = table.database_and_queries("test")
     ranked = load_results(Path(outputs["search"]["results"]) / "test")
     hybrids = outputs["search"]["hybrids"]
     order = [m for m in (*SINGLE_METHODS, *hybrids) if m in ranked]

@@ -19,7 +19,7 @@ from semloc.data.images import load_rgb
 from semloc.data.table import GeoImageTable
 from semloc.geo import haversine
 from semloc.io import write_with_atomic
-from semloc.metrics import is_positive_matrix, positives_from_table
+from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
 
 GOOD, BAD = "#1a9850", "#d73027"
 GALLERY_DPI = 72

@@ -2,8 +2,8 @@
 
 :func:`build_index` turns a :class:`~semloc.descriptors.store.DescriptorStore` (or a bare
 ``(n, d)`` array) into a :class:`DescriptorIndex` whose :meth:`~DescriptorIndex.search`
-returns the same :class:`~semloc.retrieval.SearchResult` as
-:func:`~semloc.retrieval.exact_search`: one row per query, best first, Euclidean (not
+returns the same :class:`~semloc.retrieval.search.SearchResult` as
+:func:`~semloc.retrieval.search.exact_search`: one row per query, best first, Euclidean (not
 squared) distances. Kinds (DESIGN.md, "Descriptor stores and retrieval"):
 
 - ``"flat"``: exact search, faiss ``IndexFlatL2``, chosen over ``exact_search`` by
@@ -51,7 +51,7 @@ from semloc.descriptors.store import DescriptorStore
 from semloc.errors import SemlocInputError
 from semloc.io import atomic_dir, read_json_sidecar
 from semloc.models.pca import PCAProjection, fit_pca
-from semloc.retrieval import SearchResult
+from semloc.retrieval.search import SearchResult
 
 IndexKind = Literal["flat", "hnsw", "ivfpq"]
 KINDS = ("flat", "hnsw", "ivfpq")

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from semloc.errors import SemlocInputError
 from semloc.geo import radius_neighbours
-from semloc.models._inference import batch_images, evaluation_mode
+from semloc.models.inference import batch_images, evaluation_mode
 
 PositiveMode = Literal["gps_nearest", "descriptor_nearest"]
 POSITIVE_MODES = ("gps_nearest", "descriptor_nearest")

@@ -1,7 +1,7 @@
 """Decision-level Hybrid-VL (Hybrid-VL_DL, thesis Section 3.5.1, Eq. 3.6) and its W sweep.
 
 SD-VL and LD-VL each return their ``k`` nearest database images per query
-(:class:`semloc.retrieval.SearchResult`). Hybrid-VL_DL fuses the two lists in
+(:class:`semloc.retrieval.search.SearchResult`). Hybrid-VL_DL fuses the two lists in
 post-processing:
 
 1. per method, the whole ``(m, k)`` distance matrix (the thesis's ``k x m_dist``, all
@@ -29,8 +29,8 @@ from numpy.typing import ArrayLike
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.io import write_with_atomic
-from semloc.metrics import DEFAULT_RADIUS_M, evaluate
-from semloc.retrieval import SearchResult
+from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
+from semloc.retrieval.search import SearchResult
 
 DEFAULT_GRID = np.round(np.arange(0.0, 1.0001, 0.1), 2)
 RECALL_NS = (1, 5, 10)
@@ -294,7 +294,7 @@ def select_w(
 
     For every ``W`` the fused lists (``rule``: ``eq3.6`` = :func:`fuse`, ``linear`` =
     :func:`fuse_linear`) are scored with
-    :func:`semloc.metrics.evaluate` (positives within ``radius_m``). Returns
+    :func:`semloc.retrieval.metrics.evaluate` (positives within ``radius_m``). Returns
     ``(best_w, curve)`` where ``curve`` maps each ``W`` (in grid order) to
     ``{"recall@1", "recall@5", "recall@10", "top1_recall@25m"}`` (recall@N only for
     ``N <= k``; top-1 recall@25 m only when both tables have positions). ``best_w``
@@ -305,7 +305,7 @@ def select_w(
         raise SemlocInputError(f"metric must be one of {'|'.join(METRIC_KEYS)}, got {metric!r}")
     if rule not in FUSION_RULES:
         raise SemlocInputError(f"rule must be one of {'|'.join(FUSION_RULES)}, got {rule!r}")
-    if (queries_val.df["split"] == "test").any():
+    if queries_val.rows_of_split("test").any():
         raise SemlocInputError(f"{queries_val.source}: W must be chosen on validation, not test")
     curve = {
         w: _summary(

@@ -40,7 +40,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from semloc.data.images import load_rgb
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.retrieval import SearchResult
+from semloc.retrieval.search import SearchResult
 
 Method = Literal["sift", "orb"]
 Storage = Literal["float32", "uint8"]
@@ -103,7 +103,7 @@ def extract_keypoints(
 def _image_iter(images: Images) -> Iterator[np.ndarray]:
     """The images themselves, loading a table's rows in order."""
     if isinstance(images, GeoImageTable):
-        return (load_rgb(images.resolve(p)) for p in images.df["path"])
+        return (load_rgb(images.resolve(p)) for p in images.paths())
     return iter(images)
 
 
@@ -234,7 +234,7 @@ class KeypointIndex:
         Image-level vote counting of thesis Section 3.3.1. ``distances`` are
         ``1 / (1 + votes)`` (in ``(0, 1]``, smaller is better, 1 = no vote), so the
         result follows the :class:`SearchResult` convention of
-        :func:`~semloc.retrieval.exact_search` (one row per query, the transpose of
+        :func:`~semloc.retrieval.search.exact_search` (one row per query, the transpose of
         the thesis's ``k x m`` matrices). Images with equal votes, zero included,
         rank by lower database index. Only one query's votes are held at a time.
         """

@@ -1,0 +1,96 @@
+"""The layering of docs/architecture.md, enforced: a package imports only from its own
+layer or below, and private modules are imported only inside their own package."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "semloc"
+
+#: Lowest first. A module may import from its own layer and every layer below it.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("semloc.errors", "semloc.io", "semloc.geo", "semloc"),
+    ("semloc.data", "semloc.descriptors.store"),  # the two data contracts
+    ("semloc.models", "semloc.descriptors"),
+    ("semloc.retrieval",),
+    ("semloc.reporting",),
+    ("semloc.training", "semloc.tasks", "semloc.callbacks"),
+    ("semloc.weak",),
+    ("semloc.zoo", "semloc.pipeline"),
+    ("semloc.cli", "semloc.__main__"),
+)
+ROOT_MODULES = {"__init__", "__main__", "cli", "errors", "io", "geo"}
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _layer(module: str) -> int:
+    """Index of the layer of the longest matching unit (``semloc`` itself matches last)."""
+    best, length = None, -1
+    for i, units in enumerate(LAYERS):
+        for unit in units:
+            if (module == unit or module.startswith(unit + ".")) and len(unit) > length:
+                best, length = i, len(unit)
+    assert best is not None, f"{module} belongs to no layer of docs/architecture.md"
+    return best
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            found += [(node.lineno, n) for n in names if n.split(".")[0] == "semloc"]
+        elif isinstance(node, ast.Import):
+            found += [(node.lineno, a.name) for a in node.names if a.name.startswith("semloc")]
+    return found
+
+
+def _known(name: str) -> str:
+    """The longest prefix of ``name`` that is a module or package of semloc."""
+    parts = name.split(".")
+    while len(parts) > 1:
+        rel = PACKAGE.parent.joinpath(*parts)
+        if rel.with_suffix(".py").is_file() or (rel / "__init__.py").is_file():
+            return ".".join(parts)
+        parts.pop()
+    return "semloc"
+
+
+def test_no_module_imports_from_a_higher_layer() -> None:
+    violations = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        mine = _module_name(path)
+        for line, name in _imports(path):
+            target = _known(name)
+            if _layer(target) > _layer(mine):
+                violations.append(f"{path.relative_to(PACKAGE.parent)}:{line} {mine} -> {target}")
+    violations = sorted(set(violations))
+    assert not violations, "imports against the layering:\n" + "\n".join(violations)
+
+
+def test_private_modules_are_imported_only_inside_their_package() -> None:
+    violations = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        mine = _module_name(path)
+        for line, name in _imports(path):
+            target = _known(name)
+            private = [i for i, part in enumerate(target.split(".")) if part.startswith("_")]
+            if private and not mine.startswith(".".join(target.split(".")[: private[0]]) + "."):
+                violations.append(f"{path.relative_to(PACKAGE.parent)}:{line} -> {target}")
+    assert not violations, "private modules imported from outside:\n" + "\n".join(violations)
+
+
+def test_the_package_root_holds_only_the_listed_modules() -> None:
+    assert {p.stem for p in PACKAGE.glob("*.py")} <= ROOT_MODULES
+
+
+def test_layers_of_known_modules() -> None:
+    assert _layer("semloc.data.table") < _layer("semloc.retrieval.hybrid")
+    assert _layer("semloc.cli") == len(LAYERS) - 1
+    assert _layer("semloc.io") == 0 and _layer("semloc") == 0
+    assert _layer("semloc.descriptors.store") < _layer("semloc.descriptors.baselines")
