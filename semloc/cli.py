@@ -12,6 +12,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, NoReturn
 
 from semloc.errors import SemlocInputError
 from semloc.training.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
@@ -20,7 +21,7 @@ USER_ERROR = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage too)
         raise SemlocInputError(f"{self.prog}: {message}")
 
 
@@ -62,7 +63,7 @@ def _cmd_data_info(args: argparse.Namespace) -> None:
     from semloc.data.readers import read_dataset
 
     table = read_dataset(args.path, format=args.format)
-    info = {
+    info: dict[str, Any] = {
         "source": table.source,
         "images": len(table),
         "has_positions": table.has_positions,

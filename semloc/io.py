@@ -135,9 +135,10 @@ def read_mapping(
     path = Path(path)
     if not path.is_file():
         raise SemlocInputError(f"{path}: {what} not found")
+    caught: tuple[type[Exception], ...] = (UnicodeDecodeError, *errors)
     try:
         data = loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, *errors) as exc:
+    except caught as exc:
         reason = " ".join(str(exc).split())
         raise SemlocInputError(f"{path}: not a readable {kind} {what} ({reason})") from None
     if not isinstance(data, dict):

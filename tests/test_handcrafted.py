@@ -35,7 +35,8 @@ def test_eq_3_1_hand_computed():
 
 
 def test_class_subsets_and_grids():
-    assert descriptor_dim((1, 2), "thesis7") == 35  # thesis Fig. 3.10
+    # thesis Fig. 3.10 has 35 values for 7 classes; CamVid-11 merges Wall into Building
+    assert descriptor_dim((1, 2), "thesis7") == 30
     assert descriptor_dim((1, 2, 3, 4, 8), None) == (1 + 4 + 9 + 16 + 64) * 11
     sd = class_ratio_pyramid(_scene(), grids=(1,), classes=["Road", "Sky"])
     np.testing.assert_array_equal(sd, [0.25, 0.5])
@@ -65,3 +66,10 @@ def test_thumbnail_is_unit_norm_and_brightness_invariant():
     assert a.shape == (32 * 24,)
     assert np.linalg.norm(a) == pytest.approx(1.0, abs=1e-5)
     assert float(a @ b) > 0.99
+
+
+def test_thesis7_holds_the_named_classes_with_wall_inside_building():
+    from semloc.descriptors.handcrafted import CLASS_SUBSETS, THESIS7_NAMES
+
+    assert THESIS7_NAMES == ("Building", "Car", "Road", "Sidewalk", "Sky", "Tree", "Wall")
+    assert set(CLASS_SUBSETS["thesis7"]) == {"Building", "Car", "Road", "Pavement", "Sky", "Tree"}

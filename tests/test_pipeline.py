@@ -193,6 +193,9 @@ def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
     assert report["split"] == "test"
     hybrids = json.loads((out / "search" / "hybrids.json").read_text())
     assert report["w_selected"] == hybrids["hybrid_dl"]["w"]
+    adaptive = hybrids["hybrid_adaptive"]
+    assert adaptive["rule"] == "adaptive" and adaptive["w"] == adaptive["adaptive"]["fixed_w"]
+    assert "ci95" in report["gains"]["hybrid_adaptive"]["all"]["Recall@1 over inputs"]
     assert set(METHODS) <= set(report["methods"])
     for scores in report["methods"].values():
         assert set(scores["recall@n"]) == {"1", "5", "10"}
@@ -228,6 +231,38 @@ def test_report_numbers_are_the_saved_lists_scored(quick_run):
     assert fused.max() < len(database)
     assert all(len(set(row)) == len(row) for row in fused)
     assert np.all(np.diff(ranked["hybrid_dl"].distances, axis=1) >= 0)
+
+
+def _stage_outputs(out: Path) -> dict[str, bytes]:
+    """The bytes of every file a result depends on: descriptor stores, ranked lists, the
+    masks' and pseudo labels' tables, the report's JSON. Tables name their images by
+    absolute path, so the run folder is replaced by a placeholder in them."""
+    files = [out / "report.json", out / "masks" / "predicted" / "manifest.csv"]
+    files += sorted((out / "stores").rglob("*.npy")) + sorted((out / "search").rglob("*.npz"))
+    files += sorted((out / "pseudo_labels" / "selected").rglob("*.csv"))
+    here = str(out).encode()
+    return {
+        str(f.relative_to(out)): f.read_bytes().replace(here, b"<run>")
+        if f.suffix == ".csv"
+        else f.read_bytes()
+        for f in files
+    }
+
+
+def test_two_identical_runs_give_byte_identical_outputs(quick_run, tmp_path_factory):
+    out, records = quick_run
+    again = tmp_path_factory.mktemp("pipeline-again")
+    second = run_pipeline(CONFIG, again, quick=True, progress=False)
+    first_files, second_files = _stage_outputs(out), _stage_outputs(again)
+    assert list(first_files) == list(second_files) and len(first_files) > 10
+    differ = [name for name in first_files if first_files[name] != second_files[name]]
+    assert not differ, f"files differ between two identical runs: {differ}"
+    for name in ("teacher", "ld_netvlad", "pseudo_labels"):
+        env = second[name]["environment"]
+        assert env == records[name]["environment"]
+        assert env["torch_threads"] >= 1 and env["versions"]["torch"]
+    assert records["teacher"]["environment"]["seed"] == 0
+    assert records["data"]["environment"]["seed"] is None  # shared by every seed
 
 
 def test_second_identical_call_skips_every_stage(quick_run, capsys):
@@ -294,3 +329,41 @@ def test_a_second_pipeline_in_the_same_folder_is_refused(tmp_path):
         run_pipeline(CONFIG, tmp_path, quick=True, progress=False)
     with cache.run_lock(tmp_path):  # released: it can be taken again
         pass
+
+
+def test_seeds_must_be_distinct_non_negative_integers(tmp_path):
+    for bad in ("[0, 0]", "[]", "[-1]", "[zero]", "1.5"):
+        variant = tmp_path / "seeds.yaml"
+        variant.write_text(f"base: {CONFIG}\nseeds: {bad}\n")
+        with pytest.raises(SemlocInputError, match="seeds: expected a list of distinct"):
+            load_config(variant)
+    assert load_config(CONFIG)["seeds"] == [0]
+
+
+def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
+    variant = tmp_path / "two-seeds.yaml"
+    variant.write_text(
+        f"base: {CONFIG}\nseeds: [0, 1]\n"
+        "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
+    )
+    out = tmp_path / "run"
+    records = run_pipeline(variant, out, quick=True, progress=False)
+    assert {"data", "split", "seed-0/teacher", "seed-1/search", "report"} <= set(records)
+    assert records["seed-1/teacher"]["environment"]["seed"] == 1
+    report = json.loads((out / "report.json").read_text())
+    per_seed = {s: json.loads((out / f"seed-{s}" / "report.json").read_text()) for s in (0, 1)}
+    assert report["seeds"] == [0, 1]
+    assert report["w_selected"] == [per_seed[s]["w_selected"] for s in (0, 1)]
+    for method, scores in report["methods"].items():
+        r1 = scores["recall@n"]["1"]
+        values = [per_seed[s]["methods"][method]["recall@n"]["1"] for s in (0, 1)]
+        assert r1["per_seed"] == pytest.approx(values, abs=1e-4)
+        assert r1["mean"] == pytest.approx(np.mean(values), abs=1e-4)
+        assert r1["std"] == pytest.approx(np.std(values, ddof=1), abs=1e-4)
+    gain = report["gains"]["hybrid_dl"]["all"]["Recall@1 over inputs"]
+    low, high = gain["ci95"]
+    assert low <= high and low >= -100.0 and high <= 100.0
+    # the two seeds trained different networks: their LD stores differ
+    stores = [np.load(next((out / f"seed-{s}" / "stores" / "ld").glob("*.npy"))) for s in (0, 1)]
+    assert not np.array_equal(stores[0], stores[1])
+    assert "mean ± standard deviation" in (out / "report.md").read_text()

@@ -200,7 +200,11 @@ def test_demo_localizer_finds_an_overcast_query_within_25_m():
     localizer = Localizer.load(LOCALIZER)
     result = localizer.localize(SAMPLES / name, k=5)
     assert haversine(result.lat, result.lon, truth[name]["lat"], truth[name]["lon"]) <= 25.0
-    assert len(result.matches) == 5 and set(result.candidates) == {"ld_netvlad", "sd_netvlad", "hybrid_dl"}
+    assert len(result.matches) == 5 and set(result.candidates) == {
+        "ld_netvlad",
+        "sd_netvlad",
+        "hybrid_dl",
+    }
     assert all(len(c) == localizer.k for c in result.candidates.values())
     assert result.matches[0] == result.candidates["hybrid_dl"][0]
     distances = [m.distance for m in result.candidates["ld_netvlad"]]
@@ -234,8 +238,33 @@ def test_feature_level_localizer_with_a_fusion_network(synthtown_tiny, tmp_path)
     localizer = Localizer.load(out)
     assert localizer.spec["fusion"]["method"] == "feature"
     result = localizer.localize(next((synthtown_tiny / "overcast" / "rgb").glob("*.png")), k=2)
-    assert set(result.candidates) == {"ld_netvlad", "sd_netvlad", "hybrid_dl"} and len(result.matches) == 2
+    assert (
+        set(result.candidates) == {"ld_netvlad", "sd_netvlad", "hybrid_fl"}
+        and len(result.matches) == 2
+    )
     assert json.loads((out / "metrics.json").read_text())["fused"]["recall@N"]
+
+
+def test_adaptive_localizer_exports_its_weight_model_and_answers_like_a_fresh_fit(
+    synthtown_tiny, tmp_path
+):
+    from semloc.retrieval.adaptive import AdaptiveFusion
+
+    models = [
+        find_card(LOCALIZER).bundle_folder() / "models" / r for r in ("segmentation", "ld", "sd")
+    ]
+    out = export_localizer(*models, synthtown_tiny, tmp_path / "loc", rule="adaptive", k=5)
+    localizer = Localizer.load(out)
+    fusion = localizer.spec["fusion"]
+    assert fusion["method"] == "decision" and fusion["rule"] == "adaptive"
+    model = AdaptiveFusion.from_dict(fusion["adaptive"])
+    assert fusion["w"] == model.fixed_w and model.grid[0] == 0.0
+    image = next((synthtown_tiny / "night" / "rgb").glob("*.png"))
+    result = localizer.localize(image, k=2)
+    assert set(result.candidates) == {"ld_netvlad", "sd_netvlad", "hybrid_adaptive"}
+    # the fused list is the adaptive rule over the reference population + this query
+    found = localizer.search(localizer.describe(image))
+    assert result.matches[0].index == int(found["fused"].indices[0, 0])
 
 
 # ---------------------------------------------------------------------------- cards

@@ -14,34 +14,15 @@
 # concatenated descriptors, for the train AND val queries (the thesis enriches the
 # small training set so): val/recall@5 then no longer measures generalisation, so
 # the "best" checkpoint is optimistic; report the test split.
-seed_everything: 0
+base: ../trainer/retrieval.yaml   # Recall@N validation, best epoch by val/recall@5, last.ckpt
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 15
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/fusion/robotcar_seasons
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/fusion
       name: robotcar_seasons
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation
-      init_args:
-        radius_m: 25.0
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
-      init_args:
-        monitor: val/recall@5
-        mode: max
-        filename: best-{epoch:02d}
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
-      init_args:
-        filename: last
-        enable_version_counter: false
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.fusion.FusionModule
   init_args:

@@ -10,32 +10,15 @@
 #   semloc fit --config configs/fusion/synthtown_pca4k.yaml
 # Compare with configs/fusion/synthtown.yaml (full-size stores); the thesis finds the
 # 4K input worse on both Top-1 recall@D and Recall@N. Training queries: train only.
-seed_everything: 0
+base: ../trainer/retrieval.yaml   # Recall@N validation, best epoch by val/recall@5, last.ckpt
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 15
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/fusion/synthtown_pca4k
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/fusion
       name: synthtown_pca4k
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
-      init_args:
-        monitor: val/recall@5
-        mode: max
-        filename: best-{epoch:02d}
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
-      init_args:
-        filename: last
-        enable_version_counter: false
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.fusion.FusionModule
   init_args:

@@ -4,34 +4,15 @@
 # TNS 25.0 m, cache recomputed every 1000 queries; best epoch by Recall@5.
 # Needs the dataset (root) and torchvision's AlexNet ImageNet file
 # ($TORCH_HOME/hub/checkpoints/alexnet-owt-7be5be79.pth); a GPU is advisable.
-seed_everything: 0
+base: ../trainer/retrieval.yaml   # Recall@N validation, best epoch by val/recall@5, last.ckpt
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 15
   log_every_n_steps: 50
-  num_sanity_val_steps: 0
   default_root_dir: runs/netvlad/robotcar_seasons_rgb
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/netvlad
       name: robotcar_seasons_rgb
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation
-      init_args:
-        radius_m: 25.0
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
-      init_args:
-        monitor: val/recall@5
-        mode: max
-        filename: best-{epoch:02d}
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
-      init_args:
-        filename: last
-        enable_version_counter: false
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.place_recognition.PlaceRecognitionModule
   init_args:

@@ -1,31 +1,14 @@
 # SD-VL on SynthTown `small`: the same NetVLAD on colour-coded ground-truth masks.
 # semloc fit --config configs/netvlad/synthtown_seg.yaml
-seed_everything: 0
+base: ../trainer/retrieval.yaml   # Recall@N validation, best epoch by val/recall@5, last.ckpt
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 6
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/netvlad/synthtown_seg
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/netvlad
       name: synthtown_seg
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
-      init_args:
-        monitor: val/recall@5
-        mode: max
-        filename: best-{epoch:02d}
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
-      init_args:
-        filename: last
-        enable_version_counter: false
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.place_recognition.PlaceRecognitionModule
   init_args:

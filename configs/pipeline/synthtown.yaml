@@ -34,6 +34,7 @@ hybrid:
     hybrid_dl: [ld_netvlad, sd_netvlad]
     hybrid_dl_keypoint: [ld_keypoint, sd_handcrafted]
     hybrid_dl_linear: {inputs: [ld_netvlad, sd_netvlad], rule: linear}   # semloc's addition
+    hybrid_adaptive: {inputs: [ld_netvlad, sd_netvlad], rule: adaptive}  # a W per query
 evaluation:
   radius_m: 25.0
   k: 10

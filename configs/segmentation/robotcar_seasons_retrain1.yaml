@@ -3,32 +3,15 @@
 # The weak-supervision step (semloc/weak) writes runs/weak/robotcar_seasons/retrain1: a manifest.csv
 # GeoImageTable whose label_path are the selected pseudo labels.
 # semloc fit --config configs/segmentation/robotcar_seasons_retrain1.yaml
-seed_everything: 0
+base: ../trainer/segmentation_retrieval.yaml   # best epoch by val/miou, last.ckpt, + val/recall@N
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 40
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/segmentation/robotcar_seasons_retrain1
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/segmentation
       name: robotcar_seasons_retrain1
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation   # val/recall@5 where the split has database + queries
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by mIoU
-      init_args:
-        monitor: val/miou
-        mode: max
-        filename: best-{epoch:02d}
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
-      init_args:
-        filename: last
-        enable_version_counter: false
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.segmentation.SegmentationModule
   init_args:

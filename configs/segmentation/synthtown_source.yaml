@@ -3,31 +3,15 @@
 # The source city is written with the main set, e.g. by
 #   semloc data synthtown --preset small --out runs/data/synthtown-small-seed0
 # semloc fit --config configs/segmentation/synthtown_source.yaml
-seed_everything: 0
+base: ../trainer/segmentation.yaml   # best epoch by val/miou, last.ckpt
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 30
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/segmentation/synthtown_source
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/segmentation
       name: synthtown_source
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by mIoU
-      init_args:
-        monitor: val/miou
-        mode: max
-        filename: best-{epoch:02d}
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
-      init_args:
-        filename: last
-        enable_version_counter: false
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-    - class_path: semloc.callbacks.EpochTimer
 model:
   class_path: semloc.tasks.segmentation.SegmentationModule
   init_args:

@@ -3,16 +3,12 @@
 # parameters) trained on the ground-truth labels of SynthTown `small`'s training split
 # (every traversal of the main city). Built by scripts/build_demo_zoo.py, or
 #   semloc fit --config configs/zoo/deeplab-synthtown-small.yaml
-seed_everything: 0
+base: ../trainer/common.yaml   # seed, device, TensorBoard logger; callbacks below
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 3
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/zoo-build/deeplab-synthtown-small
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/zoo-build
       name: deeplab-synthtown-small

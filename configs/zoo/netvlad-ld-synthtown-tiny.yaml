@@ -4,32 +4,20 @@
 # init), RGB at 72x96, 8 tuples of SynthTown `tiny` (seed 0, generated when missing).
 # tiny's route is ~150 m: guard gap and TNS 10 m, positives within 5 m.
 #   semloc fit --config configs/zoo/netvlad-ld-synthtown-tiny.yaml
-seed_everything: 0
+base: ../trainer/zoo_retrieval.yaml   # keeps only the best epoch by val/recall@5
 trainer:
   accelerator: cpu
-  devices: 1
   max_epochs: 1
   limit_train_batches: 2        # a tiny budget: 8 training tuples
   log_every_n_steps: 1
-  num_sanity_val_steps: 0
   deterministic: true
   enable_progress_bar: false
   enable_model_summary: false
   default_root_dir: runs/zoo-build/netvlad-ld-synthtown-tiny
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/zoo-build
       name: netvlad-ld-synthtown-tiny
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation
-      init_args:
-        grid_queries: 0
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args:
-        monitor: val/recall@5
-        mode: max
-        filename: best-{epoch:02d}
 model:
   class_path: semloc.tasks.place_recognition.PlaceRecognitionModule
   init_args:

@@ -3,28 +3,15 @@
 # 120x160: the demo segmenter's masks of SynthTown `small` (mask_dir, written by
 # scripts/build_demo_zoo.py), which then adds a 256-d PCA (semloc pca) and exports it in
 # half precision. Or by hand: semloc fit --config configs/zoo/netvlad-sd-synthtown-small.yaml
-seed_everything: 0
+base: ../trainer/zoo_retrieval.yaml   # keeps only the best epoch by val/recall@5
 trainer:
-  accelerator: auto
-  devices: 1
   max_epochs: 2
   log_every_n_steps: 10
-  num_sanity_val_steps: 0
   default_root_dir: runs/zoo-build/netvlad-sd-synthtown-small
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args:
       save_dir: runs/zoo-build
       name: netvlad-sd-synthtown-small
-  callbacks:
-    - class_path: semloc.callbacks.RetrievalValidation
-      init_args:
-        grid_queries: 0
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
-      init_args:
-        monitor: val/recall@5
-        mode: max
-        filename: best-{epoch:02d}
 model:
   class_path: semloc.tasks.place_recognition.PlaceRecognitionModule
   init_args:

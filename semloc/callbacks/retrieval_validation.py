@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
-from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES
+from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES, attached_datamodule
 from semloc.reporting.retrieval_grid import retrieval_grid
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
 from semloc.retrieval.search import exact_search
@@ -53,16 +53,19 @@ class RetrievalValidation(L.Callback):
         self._outputs: dict[str, list[torch.Tensor]] = {}
 
     # ---------------------------------------------------------- collection
-    def _reset(self, *_) -> None:
+    def _reset(self) -> None:
         self._outputs = {role: [] for role in RETRIEVAL_ROLES}
 
     def _collect(self, trainer: L.Trainer, outputs, dataloader_idx: int, split: str) -> None:
-        role = trainer.datamodule.loader_roles(split)[dataloader_idx]
+        role = attached_datamodule(trainer).loader_roles(split)[dataloader_idx]
         if role in self._outputs:
             self._outputs[role].append(outputs.detach().float().cpu())
 
-    on_validation_epoch_start = _reset
-    on_test_epoch_start = _reset
+    def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._reset()
+
+    def on_test_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._reset()
 
     def on_validation_batch_end(
         self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0
@@ -81,9 +84,10 @@ class RetrievalValidation(L.Callback):
         self._score(trainer, pl_module, "test")
 
     def _score(self, trainer: L.Trainer, pl_module: L.LightningModule, split: str) -> None:
-        if not set(RETRIEVAL_ROLES) <= set(trainer.datamodule.loader_roles(split)):
+        dm = attached_datamodule(trainer)
+        if not set(RETRIEVAL_ROLES) <= set(dm.loader_roles(split)):
             return  # no place-recognition ground truth in this split
-        database, queries = trainer.datamodule.split(split)
+        database, queries = dm.split(split)
         db_desc = torch.cat(self._outputs[DATABASE]).numpy()
         q_desc = torch.cat(self._outputs[QUERIES]).numpy()
         if len(db_desc) != len(database) or len(q_desc) != len(queries):
@@ -112,7 +116,7 @@ class RetrievalValidation(L.Callback):
         top = ranked[:, : self.grid_top]
         hits = is_positive_matrix(top, positives_from_table(queries, database, self.radius_m))
         picks = np.linspace(0, len(queries) - 1, min(self.grid_queries, len(queries))).astype(int)
-        dm = trainer.datamodule
+        dm = attached_datamodule(trainer)
         grid = retrieval_grid(dm.dataset(queries).read, dm.dataset(database).read, picks, top, hits)
         logger.experiment.add_image(
             f"{split}/retrievals", grid, global_step=trainer.global_step, dataformats="HWC"

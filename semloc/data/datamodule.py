@@ -25,12 +25,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import lightning as L
 import torch
+from lightning.fabric.utilities.data import AttributeDict
 from torch.utils.data import DataLoader, Dataset
 
+from semloc.data.augment import photometric_steps
 from semloc.data.datasets import (
     GeoImageDataset,
     LabelledImageDataset,
@@ -50,6 +52,23 @@ TrainOn = Literal["tuples", "labelled_images"]
 DataModality = Literal["rgb", "segmentation", "descriptors"]
 
 
+def augmentation_seed() -> int:
+    """The seed of the augmentations: torch's initial seed, which ``seed_everything``
+    (the fit config's ``seed_everything``) sets. albumentations 2.x draws from its own
+    generator, which no global seed reaches, so it is seeded explicitly."""
+    return torch.initial_seed() % 2**32
+
+
+def reseed_worker(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: give each worker's augmentation its own stream,
+    drawn from the worker's torch seed (the loader's base seed + worker id), so workers
+    do not repeat each other's augmentations and a seeded run is reproducible."""
+    info = torch.utils.data.get_worker_info()
+    transform = getattr(info.dataset, "transform", None) if info is not None else None
+    if info is not None and transform is not None:
+        transform.set_random_seed(info.seed % 2**32)
+
+
 class GeoDataModule(L.LightningDataModule):
     """Geo-tagged images of one dataset, split geographically, for training and retrieval.
 
@@ -66,7 +85,9 @@ class GeoDataModule(L.LightningDataModule):
         resplit: recompute the geographic split even if the table has one.
         split_gap_m: guard gap between splits (at least the negative threshold).
         split_variant: which split variant (thesis: average over at least two).
-        augment: photometric augmentation of training RGB images.
+        augment: photometric augmentation of training RGB images: a preset of
+            :mod:`semloc.data.augment` (``none``, ``colour``, ``conditions``; ``true`` =
+            ``colour``), checked here so a bad name fails before any training.
         train_on: ``tuples`` (place recognition: the task mines tuples from row
             indices) or ``labelled_images`` (segmentation: image + label batches).
         generate: a SynthTown preset to generate into ``root`` when it does not exist
@@ -77,6 +98,8 @@ class GeoDataModule(L.LightningDataModule):
         train_queries_from: splits whose queries train (tuples); anything but
             ``["train"]`` needs ``descriptors`` (Hybrid-VL_FL trains on train + val).
     """
+
+    hparams: AttributeDict  # for mypy: save_hyperparameters() fills an AttributeDict
 
     def __init__(
         self,
@@ -92,7 +115,7 @@ class GeoDataModule(L.LightningDataModule):
         resplit: bool = False,
         split_gap_m: float = 25.0,
         split_variant: int = 0,
-        augment: bool = False,
+        augment: bool | str = False,
         generate: str | None = None,
         generate_seed: int = 0,
         train_on: TrainOn = "tuples",
@@ -112,6 +135,7 @@ class GeoDataModule(L.LightningDataModule):
             raise SemlocInputError(
                 f"train_queries_from {list(train_queries_from)}: train and/or val (never test)"
             )
+        photometric_steps(augment)  # validates the preset name
         self.save_hyperparameters()
         self.root = Path(root)
         self.descriptors = ConcatenatedDescriptors(descriptor_stores) if descriptor_stores else None
@@ -197,7 +221,10 @@ class GeoDataModule(L.LightningDataModule):
         if self.descriptors is not None:
             return DescriptorDataset(table, self.descriptors.vectors(table))
         transform = build_transform(
-            tuple(hp.image_size), augment=train and hp.augment, modality=hp.modality
+            tuple(hp.image_size),
+            augment=train and hp.augment,
+            modality=hp.modality,
+            seed=augmentation_seed(),
         )
         return GeoImageDataset(table, transform, hp.modality, hp.mask_dir)
 
@@ -207,6 +234,7 @@ class GeoDataModule(L.LightningDataModule):
             batch_size=self.hparams.eval_batch_size,
             shuffle=False,
             num_workers=self.hparams.num_workers,
+            worker_init_fn=reseed_worker,
         )
 
     def loader(self, table: GeoImageTable) -> DataLoader:
@@ -216,7 +244,9 @@ class GeoDataModule(L.LightningDataModule):
     def labelled_dataset(self, table: GeoImageTable, train: bool = False) -> LabelledImageDataset:
         """(image, label map) pairs of ``table``, jointly augmented when ``train``."""
         hp = self.hparams
-        transform = build_joint_transform(tuple(hp.image_size), train=train, augment=hp.augment)
+        transform = build_joint_transform(
+            tuple(hp.image_size), train=train, augment=hp.augment, seed=augmentation_seed()
+        )
         return LabelledImageDataset(table, transform)
 
     def evaluation_loaders(self, split: str) -> list[DataLoader]:
@@ -245,14 +275,22 @@ class GeoDataModule(L.LightningDataModule):
                 batch_size=hp.batch_size,
                 shuffle=True,
                 num_workers=hp.num_workers,
+                worker_init_fn=reseed_worker,
                 # DeepLabV3+'s image-pooling batch norm cannot train on a batch of one
                 drop_last=len(data) > hp.batch_size,
             )
         n_queries = sum(len(queries) for _, _, queries in self.training_queries())
-        return DataLoader(torch.arange(n_queries), batch_size=hp.batch_size, shuffle=True)
+        indices = cast(Dataset, torch.arange(n_queries))  # a Tensor indexes like a Dataset
+        return DataLoader(indices, batch_size=hp.batch_size, shuffle=True)
 
     def val_dataloader(self) -> list[DataLoader]:
         return self.evaluation_loaders("val")
 
     def test_dataloader(self) -> list[DataLoader]:
         return self.evaluation_loaders("test")
+
+
+def attached_datamodule(trainer: L.Trainer) -> GeoDataModule:
+    """``trainer.datamodule``, typed: Lightning attaches it at run time (its DataConnector)
+    without declaring it on ``Trainer``; every semloc task runs on a GeoDataModule."""
+    return trainer.datamodule  # type: ignore[attr-defined]  # set by Lightning, undeclared

@@ -21,6 +21,7 @@ import torch
 from albumentations.pytorch import ToTensorV2
 from torch.utils.data import Dataset
 
+from semloc.data.augment import photometric_steps
 from semloc.data.images import load_label, load_rgb, mirrored_key
 from semloc.data.palette import VOID, colorize
 from semloc.data.table import GeoImageTable
@@ -30,20 +31,26 @@ Modality = Literal["rgb", "segmentation"]
 
 
 def build_transform(
-    image_size: tuple[int, int], augment: bool = False, modality: Modality = "rgb"
+    image_size: tuple[int, int],
+    augment: bool | str = False,
+    modality: Modality = "rgb",
+    seed: int | None = None,
 ) -> A.Compose:
-    """Resize to (H, W), optional photometric augmentation (RGB only), scale to [0, 1].
+    """Resize to (H, W), optional photometric augmentation (RGB only; ``augment`` names a
+    preset of :mod:`semloc.data.augment`, ``True`` = ``colour``), scale to [0, 1].
 
     Colour-coded masks are resized with nearest neighbour so no new colours appear.
     Per-network normalisation happens inside the model (``Backbone.forward``).
+    ``seed`` seeds the augmentation: albumentations 2.x draws from its own generator,
+    which no global seed reaches (None = a fresh random state).
     """
     h, w = image_size
     interpolation = 0 if modality == "segmentation" else 1  # cv2.INTER_NEAREST / LINEAR
     steps: list = [A.Resize(h, w, interpolation=interpolation)]
-    if augment and modality == "rgb":
-        steps.append(A.ColorJitter(0.3, 0.3, 0.2, 0.02, p=0.8))
+    if modality == "rgb":
+        steps += photometric_steps(augment)
     steps += [A.ToFloat(max_value=255.0), ToTensorV2()]
-    return A.Compose(steps)
+    return A.Compose(steps, seed=seed)
 
 
 def mask_path(mask_dir: Path, image_path: str, root: Path | None = None) -> Path:
@@ -96,13 +103,18 @@ TRAIN_SCALE_LIMIT = (-0.25, 0.5)
 
 
 def build_joint_transform(
-    image_size: tuple[int, int], train: bool = False, augment: bool = False
+    image_size: tuple[int, int],
+    train: bool = False,
+    augment: bool | str = False,
+    seed: int | None = None,
 ) -> A.Compose:
     """Image and label map to (H, W) together (albumentations' ``mask`` target).
 
     Evaluation: resize (label by nearest neighbour). Training adds the same random
     rescale (x0.75-1.5), crop back to (H, W) (padding labelled void) and horizontal
-    flip to both, plus colour jitter of the image with ``augment``.
+    flip to both, plus the photometric preset ``augment`` (:mod:`semloc.data.augment`) on
+    the image alone. ``seed`` seeds the
+    random steps (see :func:`build_transform`).
     """
     h, w = image_size
     steps: list = [A.Resize(h, w)]
@@ -112,10 +124,9 @@ def build_joint_transform(
             A.RandomCrop(h, w, pad_if_needed=True, fill=0, fill_mask=VOID),
             A.HorizontalFlip(p=0.5),
         ]
-        if augment:
-            steps.append(A.ColorJitter(0.3, 0.3, 0.2, 0.02, p=0.8))
+        steps += photometric_steps(augment)
     steps += [A.ToFloat(max_value=255.0), ToTensorV2()]
-    return A.Compose(steps)
+    return A.Compose(steps, seed=seed)
 
 
 class LabelledImageDataset(Dataset):

@@ -47,6 +47,8 @@ def mirrored_key(path: str | Path, root: Path | None) -> PurePosixPath:
     """
     p = Path(path)
     if p.is_absolute():
-        under_root = root is not None and p.is_relative_to(root.resolve())
-        p = p.relative_to(root.resolve()) if under_root else p.relative_to(p.anchor)
+        if root is not None and p.is_relative_to(root.resolve()):
+            p = p.relative_to(root.resolve())
+        else:
+            p = p.relative_to(p.anchor)
     return PurePosixPath(p.as_posix()).with_suffix(".png")

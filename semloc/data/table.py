@@ -66,6 +66,7 @@ class GeoImageTable:
         source: str = "<table>",
     ) -> GeoImageTable:
         """Build from an iterable of row dicts (missing optional columns are filled)."""
+        root = None if root is None else Path(root)
         return cls(pd.DataFrame(list(records)), root=root, positives=positives, source=source)
 
     def _normalise(self, df: pd.DataFrame) -> pd.DataFrame:
@@ -156,6 +157,7 @@ class GeoImageTable:
     def _validate_positives(self) -> None:
         """Keys must be query rows; values database rows, unless this table holds only queries
         (a query subset keeps its ground truth, which points at a database held elsewhere)."""
+        assert self.positives is not None  # validate() calls this only with positives
         paths = dict(zip(self.df["path"], self.df["role"], strict=True))
         has_database = "database" in paths.values()
         for q, dbs in self.positives.items():

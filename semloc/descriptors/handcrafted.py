@@ -17,11 +17,16 @@ import torch
 from semloc.data.palette import CAMVID_CLASSES
 from semloc.errors import SemlocInputError
 
-# The thesis uses 7 and 11 classes without naming the 7 (Fig. 3.10). Our reading of
-# "large area and stationary objects" (Section 3.2): drop the dynamic and tiny classes.
+# The thesis's seven classes (Section 3.3.2): Building, Car, Road, Sidewalk, Sky, Tree,
+# Wall. In the CamVid-11 label set Sidewalk is "Pavement" and Wall does not exist: the
+# 32 -> 11 mapping merges Wall into Building (semloc.data.readers.camvid). So on 11-class
+# labels the subset holds six label ids (Building counts Wall too) and Eq. 3.1 with the
+# whole image + 2x2 gives 30 values, not the thesis's 35.
+THESIS7_NAMES = ("Building", "Car", "Road", "Sidewalk", "Sky", "Tree", "Wall")
+THESIS7_IN_CAMVID11 = {"Sidewalk": "Pavement", "Wall": "Building"}
 CLASS_SUBSETS = {
     "camvid11": CAMVID_CLASSES,
-    "thesis7": ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "Fence"),
+    "thesis7": tuple(dict.fromkeys(THESIS7_IN_CAMVID11.get(name, name) for name in THESIS7_NAMES)),
 }
 ALLOWED_GRIDS = (1, 2, 3, 4, 8)
 

@@ -1,4 +1,6 @@
-"""Descriptor stores: an ``(n, d)`` float32 ``.npy`` array plus a JSON sidecar (DESIGN.md).
+"""Descriptor stores: an ``(n, d)`` float32 ``.npy`` array plus a JSON sidecar.
+
+The contract is described in docs/architecture.md ("Descriptor store").
 
 A store ``<name>`` is two files in one folder:
 
@@ -198,6 +200,7 @@ class DescriptorStoreWriter:
 
         Any old sidecar goes first, so that no moment pairs it with the new array.
         """
+        assert self._array is not None, "commit of a store that is not being written"
         self._array.flush()
         self._array = None
         self.json_path.unlink(missing_ok=True)

@@ -45,6 +45,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Any, cast
 
 import torch
 import torchvision
@@ -82,6 +83,9 @@ class Backbone(nn.Sequential):
     takes [0, 1] RGB and normalises itself, so data pipelines and exported models
     never need to know which network they feed.
     """
+
+    input_mean: Tensor  # buffers
+    input_std: Tensor
 
     def __init__(
         self,
@@ -239,7 +243,8 @@ def _efficientnet_lite0() -> tuple[OrderedDict[str, nn.Module], Layers]:
 
 def _changes_width(block: nn.Module) -> bool:
     """An EfficientNet block that opens a stage (every Lite0 stage changes the width)."""
-    return block._block_args.input_filters != block._block_args.output_filters
+    args = cast(Any, block)._block_args  # efficientnet_lite_pytorch's MBConvBlock, untyped
+    return args.input_filters != args.output_filters
 
 
 def _torchvision_file(

@@ -57,6 +57,8 @@ class FusionNet(nn.Module):
         out_dim: width of fc_2, the fused descriptor (1024).
     """
 
+    input_mean: Tensor  # a buffer
+
     def __init__(
         self,
         in_dim: int,
@@ -101,7 +103,8 @@ class FusionNet(nn.Module):
         for layer in self.modules():
             if isinstance(layer, nn.Conv1d | nn.Linear):
                 nn.init.xavier_uniform_(layer.weight)
-                nn.init.zeros_(layer.bias)
+                if layer.bias is not None:
+                    nn.init.zeros_(layer.bias)
 
     def set_input_mean(self, descriptors: Tensor) -> None:
         """'zerocenter' normalisation: subtract the mean of training inputs ``(N, in_dim)``."""

@@ -66,6 +66,9 @@ class NetVLAD(nn.Module):
     are random and the buffer ``initialised`` (saved in the state dict) is False.
     """
 
+    alpha: Tensor  # buffers
+    initialised: Tensor
+
     def __init__(
         self,
         num_clusters: int = 64,
@@ -101,13 +104,14 @@ class NetVLAD(nn.Module):
                 f"got {tuple(centroids.shape)}"
             )
         alpha = self.fixed_alpha if alpha is None else alpha
-        if alpha is None and local_features is None:
-            raise SemlocInputError("NetVLAD.initialise needs local_features to derive alpha")
         if alpha is None:
+            if local_features is None:
+                raise SemlocInputError("NetVLAD.initialise needs local_features to derive alpha")
             alpha = soft_assignment_alpha(centroids, local_features)
         centroids = centroids.to(self.centroids)
         self.centroids.copy_(centroids)
         self.assignment.weight.copy_(2 * alpha * F.normalize(centroids, dim=1)[:, :, None, None])
+        assert self.assignment.bias is not None  # built with bias=True
         self.assignment.bias.fill_(-alpha)
         self.alpha.fill_(alpha)
         self.initialised.fill_(True)
@@ -139,6 +143,7 @@ def kmeans_centroids(features: Tensor, k: int, seed: int = 0, niter: int = 100) 
     seeds, _ = kmeans_plusplus(x, k, random_state=seed)
     kmeans = faiss.Kmeans(x.shape[1], k, niter=niter, seed=seed, verbose=False)
     kmeans.train(x, init_centroids=np.ascontiguousarray(seeds, dtype=np.float32))
+    assert kmeans.centroids is not None  # set by train()
     return torch.from_numpy(kmeans.centroids.copy())
 
 

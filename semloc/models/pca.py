@@ -29,6 +29,10 @@ class PCAProjection(nn.Module):
     the constructor only allocates, so that a saved state dict can be loaded.
     """
 
+    mean: Tensor  # buffers
+    components: Tensor
+    eigenvalues: Tensor
+
     def __init__(self, d_in: int, d_out: int, whiten: bool = True, eps: float = 1e-12) -> None:
         super().__init__()
         self.d_in, self.d_out, self.whiten, self.eps = d_in, d_out, whiten, eps

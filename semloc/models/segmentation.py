@@ -32,6 +32,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from typing import cast
 
 import segmentation_models_pytorch as smp
 import torch
@@ -65,6 +66,9 @@ class SegmentationNet(nn.Module):
     requires, and the logits are cropped back, so every input pixel gets its own
     prediction.
     """
+
+    input_mean: Tensor  # buffers
+    input_std: Tensor
 
     def __init__(
         self,
@@ -156,7 +160,8 @@ _MOBILENET_FEATURES = {3: 7, 4: 14, 5: 19}
 def _drop_unused_stages(encoder: nn.Module, smp_name: str, depth: int) -> None:
     """Delete the encoder stages that a shallower ``depth`` never runs (smp keeps them)."""
     if smp_name == "mobilenet_v2":
-        encoder.features = encoder.features[: _MOBILENET_FEATURES[depth]]
+        features = cast(nn.Sequential, encoder.features)
+        encoder.features = features[: _MOBILENET_FEATURES[depth]]
     else:  # resnet18: layer<d> is stage d + 1
         for stage in range(depth, 5):
             delattr(encoder, f"layer{stage}")

@@ -34,6 +34,17 @@ from semloc.io import write_json_atomic
 RECORD = "stage.json"
 PENDING = "pending.json"
 LOCK = "pipeline.lock"
+ENVIRONMENT_PACKAGES = (
+    "semloc",
+    "torch",
+    "torchvision",
+    "lightning",
+    "numpy",
+    "faiss-cpu",
+    "albumentations",
+    "segmentation-models-pytorch",
+    "opencv-python-headless",
+)
 
 
 @contextmanager
@@ -96,10 +107,37 @@ def start(folder: Path, key: str, fresh: bool) -> bool:
     return resumes
 
 
-def finish(folder: Path, key: str, outputs: dict, seconds: float) -> dict:
-    """Write the stage's record (atomically) and drop its pending marker; returns the record."""
+def environment(seed: int | None) -> dict[str, Any]:
+    """What a stage's numbers depend on besides its config: the training seed, the thread
+    count (it changes float summation order) and the versions of the libraries that
+    compute them."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    import torch
+
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for package in ENVIRONMENT_PACKAGES:
+        try:
+            versions[package] = version(package)
+        except PackageNotFoundError:
+            versions[package] = None
+    return {"seed": seed, "torch_threads": torch.get_num_threads(), "versions": versions}
+
+
+def finish(folder: Path, key: str, outputs: dict, seconds: float, seed: int | None = None) -> dict:
+    """Write the stage's record (atomically) and drop its pending marker; returns the record.
+
+    The record also holds the :func:`environment` the stage ran in (``seed`` is the
+    training seed of a per-seed stage, None for a shared one)."""
     finished = datetime.now(UTC).isoformat(timespec="seconds")
-    body = {"key": key, "outputs": outputs, "seconds": round(seconds, 2), "finished": finished}
+    body = {
+        "key": key,
+        "outputs": outputs,
+        "seconds": round(seconds, 2),
+        "finished": finished,
+        "environment": environment(seed),
+    }
     digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
     record = {**body, "digest": digest}
     write_json_atomic(folder / RECORD, record)

@@ -19,12 +19,15 @@ from typing import Any
 import yaml
 
 from semloc.errors import SemlocInputError
-from semloc.retrieval.hybrid import FUSION_RULES
+from semloc.retrieval.adaptive import HYBRID_RULES
 from semloc.retrieval.methods import SINGLE_METHODS
+from semloc.training.lightning_cli import config_files
 
 # section -> field -> (type(s), default); a default of REQUIRED must be given.
 REQUIRED = object()
-_TRAINING = {"config": (str, REQUIRED), "overrides": (dict, {})}
+SELECTIONS = ("thesis", "class_balanced")
+# config: one fit config or a list of them, merged in order (repeated `semloc fit --config`)
+_TRAINING = {"config": ((str, list), REQUIRED), "overrides": (dict, {})}
 SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
     "data": {
         "synthtown": (str, None),  # a preset generated into <out>/data ...
@@ -42,6 +45,11 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "horizon_adjusted_source": (bool, False),  # Retrained-2: + the source, horizon moved
         "query_traversals": (list, None),  # traversals to pseudo-label (all queries when None)
         "per_traversal": (int, 150),
+        # thesis: whole confident images; class_balanced: per-class confident pixels (CBST)
+        "selection": (str, "thesis"),
+        "keep_fraction": ((int, float), 0.5),  # class_balanced: share of each class's pixels
+        "rounds": (int, 1),  # class_balanced: the student re-labels and a new one trains
+        "init_from_teacher": (bool, False),  # a student starts from the model that labelled
         "image_size": (list, None),
         "teacher": (dict, REQUIRED),
         "retrain": (dict, REQUIRED),
@@ -89,25 +97,58 @@ def _check_section(name: str, given: Any, schema: Mapping[str, tuple[Any, Any]])
             continue
         value = given[field]
         if not isinstance(value, types) or isinstance(value, bool) != (types is bool):
-            expected = types.__name__ if isinstance(types, type) else "a number"
+            if isinstance(types, type):
+                expected = types.__name__
+            elif types == (int, float):
+                expected = "a number"
+            else:
+                expected = " or ".join(t.__name__ for t in types)
             raise SemlocInputError(f"{name}.{field}: expected {expected}, got {value!r}")
         out[field] = value
     return out
 
 
 def _training(name: str, given: Any, folder: Path) -> dict:
-    """A ``{config, overrides}`` training section with its fit config resolved to a file."""
+    """A ``{config, overrides}`` training section with its fit config(s) resolved to files.
+
+    ``config`` stays a string when given one (a list when given a list), now an absolute
+    path. ``config_sha256`` covers every file the fit reads, the ``base`` files of
+    ``configs/trainer/`` included, so that an edit of any of them reruns the stage."""
     section = _check_section(name, given, _TRAINING)
-    path = (folder / section["config"]).resolve()
-    if not path.is_file():
-        raise SemlocInputError(f"{name}.config: {path} not found")
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()  # an edit of the file reruns the stage
-    return {"config": str(path), "config_sha256": digest, "overrides": section["overrides"]}
+    given_config = section["config"]
+    names = [given_config] if isinstance(given_config, str) else given_config
+    if not names or not all(isinstance(n, str) for n in names):
+        raise SemlocInputError(
+            f"{name}.config: expected a path or a list of paths, got {given_config!r}"
+        )
+    paths = [(folder / n).resolve() for n in names]
+    for path in paths:
+        if not path.is_file():
+            raise SemlocInputError(f"{name}.config: {path} not found")
+    try:
+        files = [file for path in paths for file in config_files(path)]
+    except SemlocInputError as exc:
+        raise SemlocInputError(f"{name}.config: {exc}") from None
+    resolved = str(paths[0]) if isinstance(given_config, str) else [str(p) for p in paths]
+    return {
+        "config": resolved,
+        "config_sha256": _files_digest(files),
+        "overrides": section["overrides"],
+    }
+
+
+def _files_digest(files: list[Path]) -> str:
+    """sha256 of ``files`` in order. A lone file's is its own digest, as before configs had
+    bases, so that the stages of an unchanged config without ``base`` stay cached."""
+    digests = [hashlib.sha256(f.read_bytes()).hexdigest() for f in files]
+    if len(digests) == 1:
+        return digests[0]
+    return hashlib.sha256("\n".join(digests).encode()).hexdigest()
 
 
 def _hybrid_pairs(pairs: Mapping) -> dict[str, dict]:
-    """Each ``name: [LD, SD]`` or ``name: {inputs: [LD, SD], rule: eq3.6|linear}`` entry as
-    ``{"inputs": [LD, SD], "rule": rule}`` (Eq. 3.6 by default)."""
+    """Each ``name: [LD, SD]`` or ``name: {inputs: [LD, SD], rule: eq3.6|linear|adaptive}``
+    entry as ``{"inputs": [LD, SD], "rule": rule}`` (Eq. 3.6 by default)."""
     out = {}
     for name, pair in pairs.items():
         if name in SINGLE_METHODS:
@@ -123,20 +164,62 @@ def _hybrid_pairs(pairs: Mapping) -> dict[str, dict]:
                 f"hybrid.pairs.{name}: expected [LD method, SD method] from "
                 f"{', '.join(SINGLE_METHODS)}, got {inputs!r}"
             )
-        if rule not in FUSION_RULES:
+        if rule not in HYBRID_RULES:
             raise SemlocInputError(
-                f"hybrid.pairs.{name}.rule: one of {', '.join(FUSION_RULES)}, got {rule!r}"
+                f"hybrid.pairs.{name}.rule: one of {', '.join(HYBRID_RULES)}, got {rule!r}"
             )
         out[name] = {"inputs": list(inputs), "rule": rule}
     return out
 
 
+def _check_self_training(seg: Mapping) -> None:
+    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, and
+    several rounds only for the class-balanced mode without the source set (a round
+    re-labels the target images; Retrained-2's source images have no new labels)."""
+    if seg["selection"] not in SELECTIONS:
+        raise SemlocInputError(
+            f"segmentation.selection: one of {', '.join(SELECTIONS)}, got {seg['selection']!r}"
+        )
+    if not 0.0 < seg["keep_fraction"] <= 1.0:
+        raise SemlocInputError(
+            f"segmentation.keep_fraction: expected a fraction in (0, 1], got {seg['keep_fraction']}"
+        )
+    if seg["rounds"] < 1:
+        raise SemlocInputError(f"segmentation.rounds: expected >= 1, got {seg['rounds']}")
+    if seg["rounds"] > 1 and (
+        seg["selection"] != "class_balanced" or seg["horizon_adjusted_source"]
+    ):
+        raise SemlocInputError(
+            "segmentation.rounds: several rounds need selection: class_balanced and no "
+            "horizon_adjusted_source"
+        )
+
+
+def _seeds(given: Any) -> list[int]:
+    """``seeds``: the training seeds, a non-empty list of distinct integers >= 0. Each
+    seed trains every learnt stage once (``seed_everything``); a run of several reports
+    mean ± std over them (the dataset and its split are the same for every seed)."""
+    if isinstance(given, int) and not isinstance(given, bool):
+        given = [given]
+    ok = (
+        isinstance(given, list)
+        and given
+        and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in given)
+    )
+    if not ok or len(set(given)) != len(given):
+        raise SemlocInputError(f"seeds: expected a list of distinct integers >= 0, got {given!r}")
+    return list(given)
+
+
 def validate(raw: Mapping, folder: Path) -> dict:
     """The complete, checked config of a raw mapping whose relative paths start at ``folder``."""
-    unknown = sorted(set(raw) - set(SCHEMA))
+    unknown = sorted(set(raw) - set(SCHEMA) - {"seeds"})
     if unknown:
-        raise SemlocInputError(f"{unknown[0]}: unknown section (known: {', '.join(SCHEMA)})")
-    cfg = {name: _check_section(name, raw.get(name, {}), schema) for name, schema in SCHEMA.items()}
+        raise SemlocInputError(f"{unknown[0]}: unknown section (known: seeds, {', '.join(SCHEMA)})")
+    cfg: dict[str, Any] = {
+        name: _check_section(name, raw.get(name, {}), schema) for name, schema in SCHEMA.items()
+    }
+    cfg["seeds"] = _seeds(raw.get("seeds", [0]))
     data = cfg["data"]
     if (data["synthtown"] is None) == (data["path"] is None):
         raise SemlocInputError("data: give exactly one of data.synthtown (a preset) or data.path")
@@ -147,6 +230,7 @@ def validate(raw: Mapping, folder: Path) -> dict:
         raise SemlocInputError("segmentation: give exactly one of source or source_path")
     if seg["source_path"] is not None:
         seg["source_path"] = str((folder / seg["source_path"]).resolve())
+    _check_self_training(seg)
     for part in ("teacher", "retrain"):
         seg[part] = _training(f"segmentation.{part}", seg[part], folder)
     for part in ("ld", "sd"):
@@ -178,8 +262,15 @@ def _absolute_paths(raw: dict, folder: Path) -> dict:
             node = scope
             for name in sections:
                 node = node.get(name) if isinstance(node, Mapping) else None
-            if isinstance(node, dict) and isinstance(node.get(field), str):
-                node[field] = str((folder / node[field]).resolve())
+            if not isinstance(node, dict):
+                continue
+            value = node.get(field)
+            if isinstance(value, str):
+                node[field] = str((folder / value).resolve())
+            elif isinstance(value, list):  # a training section's list of fit configs
+                node[field] = [
+                    str((folder / v).resolve()) if isinstance(v, str) else v for v in value
+                ]
     return raw
 
 

@@ -30,7 +30,9 @@ def fusion_descriptors(
     """Hybrid-VL_FL descriptors: the trained FusionNet applied to [SD ‖ LD] of each row."""
     from semloc.tasks.fusion import FusionModule
 
-    net = FusionModule.load_from_checkpoint(checkpoint, map_location="cpu").net.eval()
+    module = FusionModule.load_from_checkpoint(checkpoint, map_location="cpu")
+    assert module.net is not None, "a trained FusionModule checkpoint records in_dim"
+    net = module.net.eval()
     inputs = torch.from_numpy(ConcatenatedDescriptors(stores).vectors(table))
     with torch.no_grad():
         chunks = [net(inputs[i : i + batch_size]) for i in range(0, len(inputs), batch_size)]

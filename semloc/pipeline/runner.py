@@ -12,7 +12,8 @@ from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.pipeline import cache
 from semloc.pipeline.config import load_config
-from semloc.pipeline.stages import STAGE_NAMES, STAGES, Context
+from semloc.pipeline.stages import SHARED_STAGES, STAGE_NAMES, STAGES, Context, Stage
+from semloc.reporting.seeds_report import write_seeds_report
 
 
 def _forced(force: Iterable[str]) -> set[str]:
@@ -50,26 +51,66 @@ def run_pipeline(
 def _run_stages(
     cfg: dict, out: Path, forced: set[str], invocation: dict, progress: bool
 ) -> dict[str, dict]:
+    """The shared stages once, then every other stage per training seed. One seed runs in
+    ``out`` itself; several each in ``out/seed-<s>/`` (with its own report there), and
+    ``out/report.{md,json}`` gathers them as mean ± std with the gains' intervals."""
     write_json_atomic(out / "pipeline_config.json", {**invocation, **cfg})
-    console = Console(stderr=True)
-    records: dict[str, dict] = {}
+    runner = _StageRunner(cfg, forced, progress)
+    shared: dict[str, dict] = {}
     for stage in STAGES:
-        folder = out / stage.name
+        if stage.name in SHARED_STAGES:
+            shared[stage.name] = runner.run(stage, out, out, None, shared)
+    seeds = cfg["seeds"]
+    if len(seeds) == 1:
+        return shared | runner.run_seed(seeds[0], out, shared)
+    records = dict(shared)
+    per_seed = {}
+    for seed in seeds:
+        runner.console.rule(f"[bold]training seed {seed}")
+        seeded = runner.run_seed(seed, out / f"seed-{seed}", shared)
+        per_seed[seed] = {name: seeded[name]["outputs"] for name in seeded}
+        records |= {f"seed-{seed}/{name}": record for name, record in seeded.items()}
+    report = write_seeds_report(cfg, per_seed, out)
+    records["report"] = {"outputs": {"report": str(report)}, "skipped": False}
+    return records
+
+
+class _StageRunner:
+    """Runs one stage with its cache record (skip, resume or start over)."""
+
+    def __init__(self, cfg: dict, forced: set[str], progress: bool) -> None:
+        self.cfg, self.forced, self.progress = cfg, forced, progress
+        self.console = Console(stderr=True)
+
+    def run_seed(self, seed: int, root: Path, shared: dict[str, dict]) -> dict[str, dict]:
+        """Every per-seed stage in ``root`` (its report too), reading the shared records."""
+        records = dict(shared)
+        for stage in STAGES:
+            if stage.name not in SHARED_STAGES:
+                records[stage.name] = self.run(stage, root, root, seed, records)
+        return {name: r for name, r in records.items() if name not in shared}
+
+    def run(
+        self, stage: Stage, root: Path, report_dir: Path, seed: int | None, records: dict
+    ) -> dict:
+        """The record of ``stage`` in ``root/<stage>``: its finished one when the key (its
+        settings, its seed and its inputs' records) is unchanged, else a fresh run's."""
+        folder = root / stage.name
         upstream = [records[name] for name in stage.inputs]
-        key = cache.stage_key(stage.name, stage.settings(cfg), upstream)
-        done = None if stage.name in forced else cache.finished_record(folder, key)
+        settings = stage.settings(self.cfg)
+        if seed is not None:
+            settings = {"settings": settings, "seed": seed}
+        key = cache.stage_key(stage.name, settings, upstream)
+        done = None if stage.name in self.forced else cache.finished_record(folder, key)
         if done is not None:
-            console.print(f"[dim]stage {stage.name}: unchanged, skipped[/dim]")
-            records[stage.name] = {**done, "skipped": True}
-            continue
-        resumed = cache.start(folder, key, fresh=stage.name in forced)
-        console.rule(f"stage {stage.name}" + (" (resuming)" if resumed else ""))
-        ctx = Context(cfg, out, folder, {n: records[n]["outputs"] for n in stage.inputs}, progress)
+            self.console.print(f"[dim]stage {stage.name}: unchanged, skipped[/dim]")
+            return {**done, "skipped": True}
+        resumed = cache.start(folder, key, fresh=stage.name in self.forced)
+        self.console.rule(f"stage {stage.name}" + (" (resuming)" if resumed else ""))
+        inputs = {n: records[n]["outputs"] for n in stage.inputs}
+        ctx = Context(self.cfg, report_dir, folder, inputs, self.progress, seed=seed or 0)
         started = time.perf_counter()
         outputs = stage.run(ctx)
-        records[stage.name] = {
-            **cache.finish(folder, key, outputs, time.perf_counter() - started),
-            "skipped": False,
-        }
-        console.print(f"stage {stage.name}: done in {records[stage.name]['seconds']:.1f} s")
-    return records
+        record = cache.finish(folder, key, outputs, time.perf_counter() - started, seed=seed)
+        self.console.print(f"stage {stage.name}: done in {record['seconds']:.1f} s")
+        return {**record, "skipped": False}

@@ -9,7 +9,8 @@ source set) → retrain (DeepLabV3+ Retrained-1, or Retrained-2) → masks
 method's top lists on val and test; W of each Eq. 3.6 hybrid chosen on val) → report.
 
 A stage holds no method logic: it calls the library function or the ``semloc fit``
-config that does the work (DESIGN.md).
+config that does the work (docs/architecture.md). ``data`` and ``split`` are shared by
+every training seed; the other stages run once per seed (:data:`SHARED_STAGES`).
 """
 
 from __future__ import annotations
@@ -35,6 +36,14 @@ class Context:
     folder: Path
     outputs: dict[str, Outputs]
     progress: bool = True
+    seed: int = 0
+
+    def fit(self, section: dict, overrides: dict, folder: Path | None = None) -> str:
+        """``semloc fit`` of a training section in this stage's folder (or ``folder``),
+        seeded with the run's training seed (``seed_everything``); returns the best
+        checkpoint."""
+        seeded = {**overrides, "seed_everything": self.seed}
+        return str(fit(section, folder or self.folder, seeded))
 
     def localization(self) -> str:
         """The table that every localization stage reads (picks of the pseudo-labels removed)."""
@@ -91,7 +100,7 @@ def _source_folder(ctx: Context) -> str:
 def _teacher(ctx: Context) -> Outputs:
     section = ctx.cfg["segmentation"]["teacher"]
     overrides = {"data": {"root": _source_folder(ctx), "generate": None}}
-    return {"ckpt": str(fit(section, ctx.folder, overrides))}
+    return {"ckpt": ctx.fit(section, overrides)}
 
 
 def _query_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
@@ -104,7 +113,6 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         adjust_dataset,
         build_retrain2,
         predict_masks,
-        select_pseudo_labels,
         table_horizon,
     )
 
@@ -120,12 +128,7 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         image_size=seg["image_size"],
         progress=ctx.progress,
     )
-    select_pseudo_labels(
-        predicted,
-        selected,
-        per_traversal=seg["per_traversal"],
-        traversals=traversals,
-    )
+    _select(ctx, predicted, selected, traversals)
     localization = str(selected / "localization")
     if not seg["horizon_adjusted_source"]:
         return {"training": str(selected), "localization": localization}
@@ -134,8 +137,32 @@ def _pseudo_labels(ctx: Context) -> Outputs:
     target = table_horizon(GeoImageTable.load(predicted), max_images=200)
     adjusted = ctx.folder / "adjusted_source"
     adjust_dataset(_source_folder(ctx), target, adjusted, progress=ctx.progress)
-    build_retrain2(selected, adjusted, ctx.folder / "retrain2")
+    build_retrain2(selected, adjusted, ctx.folder / "retrain2", seed=ctx.seed)
     return {"training": str(ctx.folder / "retrain2"), "localization": localization}
+
+
+def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]) -> None:
+    """Pseudo labels from the predicted masks: the thesis's confident images, or the
+    class-balanced confident pixels of the train/val images (``selection``)."""
+    from semloc.weak import select_class_balanced, select_pseudo_labels
+
+    seg = ctx.cfg["segmentation"]
+    if seg["selection"] == "class_balanced":
+        select_class_balanced(
+            predicted,
+            selected,
+            keep_fraction=seg["keep_fraction"],
+            traversals=traversals,
+            seed=ctx.seed,
+        )
+    else:
+        select_pseudo_labels(
+            predicted,
+            selected,
+            per_traversal=seg["per_traversal"],
+            traversals=traversals,
+            seed=ctx.seed,
+        )
 
 
 def _on_table(root: str, **extra: Any) -> dict[str, Any]:
@@ -152,9 +179,32 @@ def _on_table(root: str, **extra: Any) -> dict[str, Any]:
 
 
 def _retrain(ctx: Context) -> Outputs:
-    section = ctx.cfg["segmentation"]["retrain"]
-    overrides = {"data": _on_table(ctx.outputs["pseudo_labels"]["training"])}
-    return {"ckpt": str(fit(section, ctx.folder, overrides))}
+    """Retrained-1/-2 (thesis Section 3.2); with ``rounds`` > 1, each new student
+    re-labels the target images and the next one trains on its pseudo labels."""
+    from semloc.weak import predict_masks
+
+    seg = ctx.cfg["segmentation"]
+    training, labeller = ctx.outputs["pseudo_labels"]["training"], ctx.outputs["teacher"]["ckpt"]
+    for round_ in range(seg["rounds"]):
+        folder = ctx.folder if seg["rounds"] == 1 else ctx.folder / f"round-{round_}"
+        if round_ > 0:
+            table = GeoImageTable.load(ctx.outputs["split"]["table"])
+            traversals = _query_traversals(ctx, table)
+            predict_masks(
+                labeller,
+                table,
+                folder / "predicted",
+                traversals=traversals,
+                image_size=seg["image_size"],
+                progress=ctx.progress,
+            )
+            _select(ctx, folder / "predicted", folder / "selected", traversals)
+            training = str(folder / "selected")
+        overrides: dict[str, Any] = {"data": _on_table(training)}
+        if seg["init_from_teacher"]:
+            overrides["model"] = {"init_args": {"init_checkpoint": labeller}}
+        labeller = ctx.fit(seg["retrain"], overrides, folder)
+    return {"ckpt": labeller}
 
 
 def _masks(ctx: Context) -> Outputs:
@@ -178,9 +228,11 @@ def _netvlad(part: str) -> Callable[[Context], Outputs]:
             data["mask_dir"] = ctx.outputs["masks"]["mask_dir"]
         overrides = {
             "data": data,
-            "model": {"init_args": {"centroids_cache": str(ctx.folder / "centroids.pt")}},
+            "model": {
+                "init_args": {"centroids_cache": str(ctx.folder / "centroids.pt"), "seed": ctx.seed}
+            },
         }
-        return {"ckpt": str(fit(ctx.cfg["netvlad"][part], ctx.folder, overrides))}
+        return {"ckpt": ctx.fit(ctx.cfg["netvlad"][part], overrides)}
 
     return run
 
@@ -202,11 +254,12 @@ def _fusion(ctx: Context) -> Outputs:
     overrides = {
         "data": _on_table(ctx.localization(), descriptor_stores=[stores["sd"], stores["ld"]])
     }
-    return {"ckpt": str(fit(ctx.cfg["fusion"], ctx.folder, overrides))}
+    return {"ckpt": ctx.fit(ctx.cfg["fusion"], overrides)}
 
 
 def _search(ctx: Context) -> Outputs:
     from semloc.pipeline.methods import fused, search_split, top
+    from semloc.retrieval.adaptive import fit_adaptive
     from semloc.retrieval.hybrid import select_w
     from semloc.retrieval.search import save_results
 
@@ -222,13 +275,20 @@ def _search(ctx: Context) -> Outputs:
     for name, pair in ctx.cfg["hybrid"]["pairs"].items():
         (ld, sd), rule = pair["inputs"], pair["rule"]
         val, k = results["val"], ks["val"]
-        w, curve = select_w(
-            top(val[sd], k), top(val[ld], k), q_val, db_val, radius_m=ev["radius_m"], rule=rule
-        )
-        curve = {str(x): c for x, c in curve.items()}
-        hybrids[name] = {"inputs": [ld, sd], "rule": rule, "w": w, "curve": curve}
+        sd_val, ld_val = top(val[sd], k), top(val[ld], k)
+        if rule == "adaptive":
+            model, curve = fit_adaptive(sd_val, ld_val, q_val, db_val, radius_m=ev["radius_m"])
+            w, extra = model.fixed_w, {"adaptive": model.to_dict()}
+        else:
+            w, curve = select_w(sd_val, ld_val, q_val, db_val, radius_m=ev["radius_m"], rule=rule)
+            extra = {}
+        by_w = {str(x): c for x, c in curve.items()}  # JSON keys
+        hybrids[name] = {"inputs": [ld, sd], "rule": rule, "w": w, "curve": by_w, **extra}
         for split, found in results.items():
-            found[name] = fused(found, [ld, sd], w, ks[split], rule)
+            if rule == "adaptive":
+                found[name] = model.fuse(top(found[sd], ks[split]), top(found[ld], ks[split]))
+            else:
+                found[name] = fused(found, [ld, sd], w, ks[split], rule)
     for split, found in results.items():
         save_results(found, ctx.folder / split)
     write_json_atomic(ctx.folder / "hybrids.json", hybrids)
@@ -253,10 +313,16 @@ def _section(*path: str) -> Callable[[dict], Any]:
     return pick
 
 
+SELF_TRAINING_FIELDS = ("selection", "keep_fraction", "rounds", "init_from_teacher", "image_size")
+
+
 def _segmentation_settings(part: str) -> Callable[[dict], Any]:
     def pick(cfg: dict) -> Any:
         seg = cfg["segmentation"]
-        return {"fit": seg[part], "source": [seg["source"], seg["source_path"]]}
+        settings = {"fit": seg[part], "source": [seg["source"], seg["source_path"]]}
+        if part == "retrain":
+            settings["self_training"] = {k: seg[k] for k in SELF_TRAINING_FIELDS}
+        return settings
 
     return pick
 
@@ -266,7 +332,12 @@ STAGES: tuple[Stage, ...] = (
     Stage("split", ("data",), _section("data"), _split),
     Stage("teacher", ("data",), _segmentation_settings("teacher"), _teacher),
     Stage("pseudo_labels", ("split", "teacher"), _section("segmentation"), _pseudo_labels),
-    Stage("retrain", ("pseudo_labels",), _segmentation_settings("retrain"), _retrain),
+    Stage(
+        "retrain",
+        ("split", "teacher", "pseudo_labels"),
+        _segmentation_settings("retrain"),
+        _retrain,
+    ),
     Stage("masks", ("pseudo_labels", "retrain"), _section("segmentation", "image_size"), _masks),
     Stage("ld_netvlad", ("pseudo_labels",), _section("netvlad", "ld"), _netvlad("ld")),
     Stage("sd_netvlad", ("pseudo_labels", "masks"), _section("netvlad", "sd"), _netvlad("sd")),
@@ -286,3 +357,4 @@ STAGES: tuple[Stage, ...] = (
     Stage("report", ("masks", "search"), _section("evaluation"), _report),
 )
 STAGE_NAMES = tuple(stage.name for stage in STAGES)
+SHARED_STAGES = ("data", "split")  # the dataset and its split: the same for every seed

@@ -51,33 +51,34 @@ def best_checkpoint(folder: Path) -> Path:
 
 
 def fit(section: Mapping[str, Any], folder: Path, overrides: Mapping[str, Any]) -> Path:
-    """``semloc fit`` of ``section["config"]`` with its overrides and ``overrides``; resumes
-    from the stage's ``last.ckpt`` when one exists. Returns the best checkpoint."""
+    """``semloc fit`` of ``section["config"]`` (each file a ``--config``, later ones winning)
+    with its overrides and ``overrides``; resumes from the stage's ``last.ckpt`` when one
+    exists. Returns the best checkpoint."""
     placement = {
         "trainer": {
             "default_root_dir": str(folder),
             "logger": {"init_args": {"save_dir": str(folder), "name": LOG_NAME, "version": 0}},
         }
     }
-    args = [
-        "fit",
-        "--config",
-        section["config"],
+    config = section["config"]
+    configs = [config] if isinstance(config, str) else list(config)
+    extra = [
         *dotted_arguments(section["overrides"]),
         *dotted_arguments(overrides),
         *dotted_arguments(placement),
     ]
     last = checkpoint_dir(folder) / "last.ckpt"
     if last.is_file():
-        args.append(f"--ckpt_path={last}")
+        extra.append(f"--ckpt_path={last}")
+    args = ["fit", *(arg for path in configs for arg in ("--config", path)), *extra]
     argv, sys.argv = sys.argv, sys.argv[:1]  # LightningCLI reads args only, not `semloc pipeline`
     try:
         run_lightning_cli(args)
     except SystemExit as exc:  # LightningCLI exits on bad arguments
         if exc.code not in (0, None):
             raise SemlocInputError(
-                f"{section['config']}: semloc fit stopped with exit code {exc.code} "
-                f"(arguments: {' '.join(args[3:])})"
+                f"{' + '.join(configs)}: semloc fit stopped with exit code {exc.code} "
+                f"(arguments: {' '.join(extra)})"
             ) from None
     finally:
         sys.argv = argv

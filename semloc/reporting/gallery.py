@@ -54,7 +54,7 @@ def _panel(ax, image: np.ndarray, title: str, colour: str | None) -> None:
 
 
 def plot_gallery(
-    picks: Sequence[int],
+    picks: Sequence[int] | np.ndarray,
     queries: GeoImageTable,
     database: GeoImageTable,
     ranked: dict[str, np.ndarray],
@@ -93,6 +93,7 @@ def _save_quantised(fig: Figure, path) -> None:
     """Save as a 256-colour PNG: photographs in RGB PNG cost ~1 MB a gallery, this ~4x less."""
     fig.set_dpi(GALLERY_DPI)
     canvas = fig.canvas
+    assert isinstance(canvas, FigureCanvasAgg)  # attached by plot_gallery
     canvas.draw()
     rgb = Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3])
     rgb.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(

@@ -5,24 +5,59 @@
 {condition: {"methods": {...}}}}`` (plus ``gains``, ``hybrids`` and the full curves).
 A hybrid's gain is given in points (hundredths) of Recall@1 and Top-1 recall@5 m over
 the better of its two inputs and over the best single method, as the thesis states
-its headline (Section 4.6).
+its headline (Section 4.6), with a paired bootstrap 95 % interval over the test queries
+(:mod:`semloc.reporting.spread`): a gain whose interval holds 0 cannot be told from noise.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
+
+import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.reporting.gallery import disagreements, plot_gallery, top1_correct
 from semloc.reporting.report import MISSING, summary_schema, write_report
+from semloc.reporting.spread import paired_bootstrap_ci
 from semloc.retrieval.hybrid import plot_w_ablation
 from semloc.retrieval.methods import SINGLE_METHODS
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import load_results
 
-RULE_NAMES = {"eq3.6": "Eq. 3.6", "linear": "the linear fusion W·D_SD + (1−W)·D_LD"}
+RULE_NAMES = {
+    "eq3.6": "Eq. 3.6",
+    "linear": "the linear fusion W·D_SD + (1−W)·D_LD",
+    "adaptive": "the query-adaptive linear fusion (each query's W predicted from its two lists;"
+    " W below is the best fixed W, used where the model did not beat it in cross-validation)",
+}
 HEADLINE = (("recall@n", "1", "Recall@1"), ("top1_recall@d", "5", "Top-1 recall@5m"))
+TOP1_RADIUS_M = 5.0  # the radius of the headline Top-1 recall@D
+
+#: per method, per headline label: (m,) bool, "the top-1 image is a positive"
+Outcomes = dict[str, dict[str, np.ndarray]]
+
+
+def headline_outcomes(
+    ranked: Mapping, queries: GeoImageTable, database: GeoImageTable, radius_m: float
+) -> Outcomes:
+    """Each method's per-query outcome of the two headline metrics (Recall@1 within
+    ``radius_m``; Top-1 recall@5 m where the table has positions)."""
+    radii = {"Recall@1": radius_m}
+    if queries.has_positions and database.has_positions:
+        radii["Top-1 recall@5m"] = TOP1_RADIUS_M
+    return {
+        method: {label: top1_correct(r.indices, queries, database, d) for label, d in radii.items()}
+        for method, r in ranked.items()
+    }
+
+
+def panel_masks(queries: GeoImageTable) -> dict[str, np.ndarray]:
+    """The query rows of each report panel: ``all`` and every condition."""
+    conditions = queries.column("condition")
+    masks = {"all": np.ones(len(queries), dtype=bool)}
+    return masks | {str(c): conditions == c for c in sorted(set(conditions))}
 
 
 def _points(summary: Mapping[str, Mapping], method: str, group: str, key: str) -> float | None:
@@ -39,25 +74,41 @@ def hybrid_gains(methods: Mapping[str, Mapping], name: str, inputs: list[str]) -
         if value is None:
             continue
         for over, pool in (("inputs", inputs), ("best_single", singles)):
-            scored = {m: _points(methods, m, group, key) for m in pool}
-            best = max((m for m in scored if scored[m] is not None), key=scored.get)
+            scored = {m: p for m in pool if (p := _points(methods, m, group, key)) is not None}
+            best = max(scored, key=scored.__getitem__)
             gains[f"{label} over {over}"] = {"over": best, "points": round(value - scored[best], 2)}
     return gains
 
 
-def _gains_section(schema: Mapping, hybrids: Mapping[str, Mapping]) -> tuple[dict, str]:
-    """The gains (overall and per condition) as JSON and as a Markdown table."""
-    panels = {"all": schema["methods"]} | {
-        cond: entry["methods"] for cond, entry in schema["per_condition"].items()
-    }
-    gains = {
-        name: {panel: hybrid_gains(methods, name, h["inputs"]) for panel, methods in panels.items()}
-        for name, h in hybrids.items()
-    }
+def add_intervals(
+    gains: dict, outcomes: list[Outcomes], masks: list[dict[str, np.ndarray]]
+) -> None:
+    """Add ``ci95`` (points) to every gain of ``gains[hybrid][panel][label over ...]``:
+    a paired bootstrap of the hybrid against the method it is compared with, over the
+    panel's queries of every seed (one stratum per seed)."""
+    for name, by_panel in gains.items():
+        for panel, entries in by_panel.items():
+            for text, gain in entries.items():
+                label = text.split(" over ")[0]
+                pairs = [
+                    (o[name][label][m[panel]], o[gain["over"]][label][m[panel]])
+                    for o, m in zip(outcomes, masks, strict=True)
+                    if panel in m and m[panel].any()
+                ]
+                if pairs:
+                    wins, base = zip(*pairs, strict=True)
+                    gain["ci95"] = list(paired_bootstrap_ci(wins, base))
+
+
+def gains_markdown(gains: Mapping, title: str) -> str:
+    """The gains table: points over the better input and the best single method."""
     labels = [label for _, _, label in HEADLINE]
     header = [f"{label} vs {over}" for over in ("better input", "best single") for label in labels]
     lines = [
-        "## Gains of the hybrids (points, test split)",
+        f"## {title}",
+        "",
+        "Points of the hybrid minus the named method; [95 % paired bootstrap interval "
+        "over the test queries]. An interval that holds 0 is no evidence of a gain.",
         "",
         "| Hybrid | Queries | " + " | ".join(header) + " |",
         "|---" * (2 + len(header)) + "|",
@@ -69,9 +120,26 @@ def _gains_section(schema: Mapping, hybrids: Mapping[str, Mapping]) -> tuple[dic
                 for over in ("inputs", "best_single")
                 for label in labels
             ]
-            text = [MISSING if c is None else f"{c['points']:+.1f} ({c['over']})" for c in cells]
+            text = [MISSING if c is None else _gain_cell(c) for c in cells]
             lines.append(f"| {name} | {panel} | " + " | ".join(text) + " |")
-    return gains, "\n".join(lines)
+    return "\n".join(lines)
+
+
+def _gain_cell(gain: Mapping) -> str:
+    ci = gain.get("ci95")
+    interval = "" if ci is None else f" [{ci[0]:+.1f}, {ci[1]:+.1f}]"
+    return f"{gain['points']:+.1f}{interval} ({gain['over']})"
+
+
+def panel_gains(schema: Mapping, hybrids: Mapping[str, Mapping]) -> dict:
+    """``{hybrid: {panel: hybrid_gains(...)}}`` of a report's summary schema."""
+    panels = {"all": schema["methods"]} | {
+        cond: entry["methods"] for cond, entry in schema["per_condition"].items()
+    }
+    return {
+        name: {panel: hybrid_gains(methods, name, h["inputs"]) for panel, methods in panels.items()}
+        for name, h in hybrids.items()
+    }
 
 
 def _galleries(
@@ -116,10 +184,14 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
         images[f"W ablation of {name} (val)"] = target
     images |= _galleries(table, ranked, hybrids, out, ev["radius_m"], ev["gallery_rows"])
     schema = summary_schema(results)
-    gains, gains_md = _gains_section(schema, hybrids)
+    gains = panel_gains(schema, hybrids)
+    outcomes = headline_outcomes(ranked, queries, database, ev["radius_m"])
+    add_intervals(gains, [outcomes], [panel_masks(queries)])
+    gains_md = gains_markdown(gains, "Gains of the hybrids (points, test split)")
     primary = "hybrid_dl" if "hybrid_dl" in hybrids else next(iter(hybrids), None)
     notes = [
-        f"Test split of {outputs['masks']['table']}: {len(queries)} queries against "
+        f"Test split of {os.path.relpath(outputs['masks']['table'], out)}: {len(queries)} "
+        f"queries against "
         f"{len(database)} database images; a positive lies within {ev['radius_m']:g} m.",
         *(
             f"{name} = {RULE_NAMES[h['rule']]} of {h['inputs'][0]} (LD) and {h['inputs'][1]} "
@@ -135,7 +207,7 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
         "hybrids": {n: {k: h[k] for k in ("inputs", "rule", "w")} for n, h in hybrids.items()},
         "gains": gains,
     }
-    title = f"semloc pipeline report ({out.resolve().name})"
+    title = "semloc pipeline report"
     return write_report(
         results, out, title, images=images, notes=notes, sections=[gains_md], extra=extra
     )

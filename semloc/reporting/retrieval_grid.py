@@ -27,7 +27,7 @@ def _tile(
 def retrieval_grid(
     read_query: Callable[[int], np.ndarray],
     read_database: Callable[[int], np.ndarray],
-    queries: Sequence[int],
+    queries: Sequence[int] | np.ndarray,
     ranked: np.ndarray,
     is_positive: np.ndarray,
     size: tuple[int, int] = (96, 72),

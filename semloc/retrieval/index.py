@@ -4,7 +4,7 @@
 ``(n, d)`` array) into a :class:`DescriptorIndex` whose :meth:`~DescriptorIndex.search`
 returns the same :class:`~semloc.retrieval.search.SearchResult` as
 :func:`~semloc.retrieval.search.exact_search`: one row per query, best first, Euclidean (not
-squared) distances. Kinds (DESIGN.md, "Descriptor stores and retrieval"):
+squared) distances. Kinds (docs/architecture.md, "Descriptor store"):
 
 - ``"flat"``: exact search, faiss ``IndexFlatL2``, chosen over ``exact_search`` by
   measurement (``scripts/bench_retrieval.py``: 10,000 x 4,096 L2-normalised float32 map,
@@ -39,7 +39,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import faiss
 import numpy as np
@@ -252,6 +252,7 @@ def build_index(
 
 def _unpack(store_or_vectors: DescriptorStore | ArrayLike) -> tuple[np.ndarray, dict[str, Any]]:
     """The ``(n, d)`` rows and the :data:`STORE_KEYS` of a store (all ``None`` for an array)."""
+    vectors: np.ndarray
     if isinstance(store_or_vectors, DescriptorStore):
         vectors = store_or_vectors.vectors
         meta = {key: store_or_vectors.meta.get(key) for key in STORE_KEYS}
@@ -309,9 +310,9 @@ def _new_index(kind: str, dim: int, params: dict[str, int]) -> faiss.Index:
 def _apply_search_params(index: faiss.Index, kind: str, params: dict[str, int]) -> None:
     """Set the query-time knobs (``faiss.write_index`` does not keep IVF's ``nprobe``)."""
     if kind == "hnsw":
-        index.hnsw.efSearch = params["efSearch"]
+        cast(faiss.IndexHNSW, index).hnsw.efSearch = params["efSearch"]
     elif kind == "ivfpq":
-        index.nprobe = params["nprobe"]
+        cast(faiss.IndexIVF, index).nprobe = params["nprobe"]
 
 
 def _train_ivfpq(result: DescriptorIndex, vectors: np.ndarray, params: dict[str, int]) -> None:

@@ -68,8 +68,8 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
 
 def _detector(method: Method, max_keypoints: int) -> cv2.Feature2D:
     if method == "sift":
-        return cv2.SIFT_create(nfeatures=max_keypoints)
-    return cv2.ORB_create(
+        return cv2.SIFT.create(nfeatures=max_keypoints)
+    return cv2.ORB.create(
         nfeatures=max_keypoints, edgeThreshold=ORB_PATCH_SIZE, patchSize=ORB_PATCH_SIZE
     )
 

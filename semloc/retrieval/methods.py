@@ -75,7 +75,10 @@ DEFAULT_HYBRID = "hybrid_dl"
 LOCALIZER_LISTS = {"ld": "ld_netvlad", "sd": "sd_netvlad"}
 
 
-def localizer_fused_name(feature_level: bool) -> str:
+def localizer_fused_name(feature_level: bool, rule: str = "eq3.6") -> str:
     """The registry name of a localizer's fused list: ``hybrid_fl`` for the fusion
-    network, else the decision-level hybrid ``hybrid_dl``."""
-    return "hybrid_fl" if feature_level else DEFAULT_HYBRID
+    network, ``hybrid_adaptive`` for the query-adaptive rule, else the decision-level
+    hybrid ``hybrid_dl`` (Eq. 3.6)."""
+    if feature_level:
+        return "hybrid_fl"
+    return "hybrid_adaptive" if rule == "adaptive" else DEFAULT_HYBRID

@@ -249,6 +249,10 @@ class RecallAtN(Metric):
     is_differentiable = False
     higher_is_better = True
     full_state_update = False
+    hits: Tensor  # states (add_state)
+    total: Tensor
+    flagged: Tensor
+    without_positive: Tensor
 
     def __init__(self, ns: Sequence[int] = (1, 5, 10), **kwargs) -> None:
         super().__init__(**kwargs)

@@ -21,7 +21,14 @@ from typing import Any
 
 import torch
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeRemainingColumn,
+)
 from torch.utils.data import DataLoader, Subset
 
 from semloc.data.datamodule import GeoDataModule
@@ -111,7 +118,7 @@ def _embed_into(
     loader: DataLoader,
     writer: DescriptorStoreWriter,
     progress: Progress,
-    task: int,
+    task: TaskID,
 ) -> None:
     """Embed every batch of ``loader`` and append the descriptors to ``writer``."""
     with evaluation_mode(module) as device:

@@ -20,7 +20,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from semloc.data.datamodule import GeoDataModule
+from semloc.data.datamodule import GeoDataModule, attached_datamodule
+from semloc.data.descriptor_data import DescriptorDataset
 from semloc.errors import SemlocInputError
 from semloc.models.fusion import FusionNet
 from semloc.tasks.retrieval_task import RetrievalTask
@@ -80,8 +81,9 @@ def mine_offline(
     tuples = OfflineTuples(sum(len(q) for _, _, q in splits), n_negatives)
     first = 0
     for _, database, queries in splits:
-        db = dm.dataset(database).vectors
-        q = dm.dataset(queries).vectors
+        db_data, q_data = dm.dataset(database), dm.dataset(queries)
+        assert isinstance(db_data, DescriptorDataset) and isinstance(q_data, DescriptorDataset)
+        db, q = db_data.vectors, q_data.vectors
         miner = HardNegativeMiner(
             database.latlon(),
             queries.latlon(),
@@ -138,12 +140,14 @@ class FusionModule(RetrievalTask):
     def setup(self, stage: str) -> None:
         """Build the net for the data's dimension (before any checkpoint restore); for fit,
         mine the tuples once and zero-centre the input on the training descriptors."""
-        dm = self.trainer.datamodule
+        dm = attached_datamodule(self.trainer)
         if dm.descriptors is None:
             raise SemlocInputError("FusionModule needs the datamodule's modality: descriptors")
         if self.net is None:
             database = next(iter(dm.tables.values()))[0]
-            self.hparams.in_dim = int(dm.dataset(database.subset([0])).vectors.shape[1])
+            first = dm.dataset(database.subset([0]))
+            assert isinstance(first, DescriptorDataset)  # modality descriptors, checked above
+            self.hparams.in_dim = int(first.vectors.shape[1])
             self.net = VARIANTS[self.hparams.variant](self.hparams.in_dim)
         if stage == "fit":
             hp = self.hparams
@@ -151,15 +155,18 @@ class FusionModule(RetrievalTask):
             self.net.set_input_mean(self.tuples.pool)
 
     def on_fit_start(self) -> None:
+        assert self.tuples is not None, "setup('fit') mines the tuples"
         usable = int(self.tuples.usable.sum())
         self.print(f"Hybrid-VL_FL: {usable} of {len(self.tuples.usable)} training queries usable")
 
     # -------------------------------------------------------------- training
     def embed(self, batch: dict) -> Tensor:
+        assert self.net is not None, "built in __init__ (in_dim) or setup()"
         return self.net(batch["image"])
 
     def training_step(self, batch: Tensor, batch_idx: int) -> Tensor | None:
         t = self.tuples
+        assert t is not None and self.net is not None, "setup('fit') mines the tuples"
         picked = batch.cpu()[t.usable[batch.cpu()]]
         if not len(picked):
             return None

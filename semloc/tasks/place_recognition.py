@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import cast
 
 import torch
 
-from semloc.data.datamodule import GeoDataModule
+from semloc.data.datamodule import GeoDataModule, attached_datamodule
 from semloc.errors import SemlocInputError
 from semloc.io import write_with_atomic
 from semloc.models import (
@@ -95,7 +96,7 @@ class PlaceRecognitionModule(RetrievalTask):
         if stage != "fit":
             return
         hp = self.hparams
-        database, queries = self.trainer.datamodule.split("train")
+        database, queries = attached_datamodule(self.trainer).split("train")
         self.miner = HardNegativeMiner(
             database.latlon(),
             queries.latlon(),
@@ -114,13 +115,14 @@ class PlaceRecognitionModule(RetrievalTask):
         if self._pending_miner_state is not None:
             self.miner.load_state_dict(self._pending_miner_state)
             self._pending_miner_state = None
-        dm = self.trainer.datamodule
+        dm = attached_datamodule(self.trainer)
         self._train_data = (dm.dataset(queries, train=True), dm.dataset(database, train=True))
 
     def on_fit_start(self) -> None:
         """Cluster centroids (after any checkpoint restore), then refuse random ones."""
+        assert self.miner is not None, "setup('fit') creates the miner"
         if not bool(self.net.netvlad.initialised) and not self.hparams.allow_uninitialised:
-            self.initialise_centroids(self.trainer.datamodule)
+            self.initialise_centroids(attached_datamodule(self.trainer))
         self.net.check_initialised(self.hparams.allow_uninitialised)
         self.print(
             f"training queries: {len(self.miner.usable_queries)} usable, "
@@ -169,6 +171,8 @@ class PlaceRecognitionModule(RetrievalTask):
 
     def fit_projection(self, descriptors: torch.Tensor) -> None:
         """Fit the PCA(+whitening) projection on (N, D) NetVLAD descriptors of training images."""
+        if self.net.projection is None:
+            raise SemlocInputError("fit_projection: the model has no projection (pca_dim unset)")
         fitted = fit_pca(descriptors, self.hparams.pca_dim, whiten=self.hparams.pca_whiten)
         self.net.projection.load_state_dict(fitted.state_dict())
 
@@ -178,7 +182,8 @@ class PlaceRecognitionModule(RetrievalTask):
 
     def refresh_cache(self) -> None:
         """Recompute the descriptors of the training database and queries (no_grad, eval)."""
-        dm = self.trainer.datamodule
+        assert self.miner is not None, "setup('fit') creates the miner"
+        dm = attached_datamodule(self.trainer)
         database, queries = dm.split("train")
         start = time.perf_counter()
         db = compute_descriptors(self.net, dm.loader(database))
@@ -205,9 +210,11 @@ class PlaceRecognitionModule(RetrievalTask):
             negatives += padded
         rows = [q_data[t.query] for t in tuples] + [db_data[t.positive] for t in tuples]
         rows += [db_data[int(j)] for j in negatives]
-        return torch.stack([r["image"] for r in rows]).to(self.device), mask.to(self.device)
+        images = [cast(torch.Tensor, r["image"]) for r in rows]  # rows: {"image", "index"}
+        return torch.stack(images).to(self.device), mask.to(self.device)
 
     def training_step(self, batch: torch.Tensor, batch_idx: int) -> torch.Tensor | None:
+        assert self.miner is not None, "setup('fit') creates the miner"
         if self.miner.needs_refresh(cache_refresh=self.hparams.cache_refresh):
             self.refresh_cache()
         usable = set(self.miner.usable_queries.tolist())

@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import lightning as L
 import torch
+from lightning.fabric.utilities.data import AttributeDict
 
-from semloc.data.datamodule import RETRIEVAL_ROLES
+from semloc.data.datamodule import RETRIEVAL_ROLES, attached_datamodule
 
 
 class RetrievalTask(L.LightningModule):
     """Base class: subclasses implement :meth:`embed`."""
+
+    hparams: AttributeDict  # for mypy: save_hyperparameters() fills an AttributeDict
 
     def embed(self, batch: dict) -> torch.Tensor:
         """(N, D) descriptors of a batch of images (or descriptors)."""
@@ -29,7 +32,7 @@ class RetrievalTask(L.LightningModule):
 
     def loader_role(self, split: str, dataloader_idx: int) -> str:
         """The role of validation/test loader ``dataloader_idx`` of ``split``."""
-        return self.trainer.datamodule.loader_roles(split)[dataloader_idx]
+        return attached_datamodule(self.trainer).loader_roles(split)[dataloader_idx]
 
     def _step(
         self, batch: dict, batch_idx: int, split: str, dataloader_idx: int

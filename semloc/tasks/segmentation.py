@@ -20,11 +20,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import IO, Any, Literal, Self, cast
 
 import torch
 import torch.nn.functional as F
 from lightning.pytorch.loggers import TensorBoardLogger
+from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 from torch import Tensor, nn
 from torchmetrics import MetricCollection
 from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardIndex
@@ -32,7 +33,8 @@ from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardInd
 from semloc.data.datamodule import LABELLED
 from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
-from semloc.errors import SemlocInputError
+from semloc.errors import SemlocInputError, require_file
+from semloc.models.checkpoint import read_checkpoint
 from semloc.models.segmentation import build_deeplabv3plus
 from semloc.reporting.panels import segmentation_panel
 from semloc.tasks.retrieval_task import RetrievalTask
@@ -54,6 +56,36 @@ def _metrics(num_classes: int) -> MetricCollection:
     )
 
 
+def _load_network_weights(net: nn.Module, checkpoint: Path) -> None:
+    """Copy the network weights (``net.*``) of a SegmentationModule checkpoint into ``net``.
+
+    Every tensor must be there with its shape and none be left over, so that a teacher
+    of another size (encoder, classes, depth, decoder channels) is refused by name
+    instead of half-loaded.
+    """
+    require_file(checkpoint, "init_checkpoint")
+    state = read_checkpoint(checkpoint)["state_dict"]
+    weights = {k.removeprefix("net."): v for k, v in state.items() if k.startswith("net.")}
+    expected = net.state_dict()
+    missing = [k for k in expected if k not in weights]
+    unexpected = [k for k in weights if k not in expected]
+    wrong = [k for k in expected if k in weights and weights[k].shape != expected[k].shape]
+    if missing or unexpected or wrong:
+        example = (
+            f"{wrong[0]}: {tuple(weights[wrong[0]].shape)} in the file, "
+            f"{tuple(expected[wrong[0]].shape)} here"
+            if wrong
+            else (missing or unexpected)[0]
+        )
+        raise SemlocInputError(
+            f"{checkpoint}: init_checkpoint does not fit this network ({len(missing)} tensors "
+            f"missing, {len(unexpected)} unexpected, {len(wrong)} of another shape, e.g. "
+            f"{example}); build it like the checkpoint's (encoder, num_classes, "
+            "encoder_depth, decoder_channels)"
+        )
+    net.load_state_dict(weights)
+
+
 class SegmentationModule(RetrievalTask):
     """DeepLabV3+ for 11-class segmentation, selected by mIoU and downstream recall.
 
@@ -71,7 +103,14 @@ class SegmentationModule(RetrievalTask):
         log_images: images per validation epoch shown in TensorBoard (0: none).
         encoder_depth, decoder_channels: network size (5 and 256: smp's DeepLabV3+;
             4 and 64: the small demo segmenter of ``zoo/``).
+        init_checkpoint: a SegmentationModule checkpoint whose network weights this
+            network starts from (``encoder_weights`` is then not loaded), built like this
+            one: in self-training (:mod:`semloc.weak.self_training`, CBST) the student
+            starts from its teacher, not from ImageNet as the thesis's retrained models
+            (Section 3.2) did.
     """
+
+    class_weights: Tensor | None  # a (non-persistent) buffer
 
     def __init__(
         self,
@@ -88,6 +127,7 @@ class SegmentationModule(RetrievalTask):
         log_images: int = 4,
         encoder_depth: int = 5,
         decoder_channels: int = 256,
+        init_checkpoint: str | None = None,
     ) -> None:
         super().__init__()
         if optimizer not in ("adamw", "sgd"):
@@ -99,9 +139,12 @@ class SegmentationModule(RetrievalTask):
                 f"class_weights has {len(class_weights)} values for {num_classes} classes"
             )
         self.save_hyperparameters()
+        initial = None if init_checkpoint is not None else encoder_weights
         self.net = build_deeplabv3plus(
-            encoder, encoder_weights, num_classes, encoder_depth, decoder_channels
+            encoder, initial, num_classes, encoder_depth, decoder_channels
         )
+        if init_checkpoint is not None:
+            _load_network_weights(self.net, Path(init_checkpoint))
         weights = torch.tensor(class_weights, dtype=torch.float32) if class_weights else None
         self.register_buffer("class_weights", weights, persistent=False)
         self.metrics = nn.ModuleDict({s: _metrics(num_classes) for s in EVAL_SPLITS})
@@ -110,14 +153,19 @@ class SegmentationModule(RetrievalTask):
         )
 
     @classmethod
-    def load_from_checkpoint(cls, checkpoint_path: str | Path, **kwargs) -> SegmentationModule:
-        """Lightning's loader, without first initialising the encoder from ImageNet.
+    def load_from_checkpoint(
+        cls, checkpoint_path: str | Path | IO, *args: Any, **kwargs: Any
+    ) -> Self:
+        """Lightning's loader, without first initialising the network from ImageNet or
+        from its ``init_checkpoint``.
 
         The checkpoint holds every weight, so the ImageNet file (for ResNet-18, a Hugging
-        Face Hub download) is not needed, and offline may not be available.
+        Face Hub download) is not needed, and offline may not be available; nor is the
+        teacher checkpoint a student started from, which may be gone.
         """
         kwargs.setdefault("encoder_weights", None)
-        return super().load_from_checkpoint(checkpoint_path, **kwargs)
+        kwargs.setdefault("init_checkpoint", None)
+        return super().load_from_checkpoint(checkpoint_path, *args, **kwargs)
 
     # ----------------------------------------------------------------- model
     def forward(self, images: Tensor) -> Tensor:
@@ -156,9 +204,11 @@ class SegmentationModule(RetrievalTask):
         self.log("train/loss", loss, prog_bar=True, batch_size=len(labels))
         return loss
 
-    def configure_optimizers(self) -> dict:
+    def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
         hp = self.hparams
         params = [p for p in self.parameters() if p.requires_grad]
+        opt: torch.optim.Optimizer
+        sched: torch.optim.lr_scheduler.LRScheduler
         if hp.optimizer == "adamw":
             opt = torch.optim.AdamW(params, lr=hp.lr, weight_decay=hp.weight_decay)
         else:
@@ -183,7 +233,7 @@ class SegmentationModule(RetrievalTask):
         logits = self.net(batch["image"])
         labels = batch["label"]
         predictions = logits.argmax(dim=1)
-        self.metrics[split].update(predictions, labels)
+        cast(MetricCollection, self.metrics[split]).update(predictions, labels)
         if (labels != VOID).any():
             loss = self.loss(logits, labels)
             # one labelled loader per split: no "/dataloader_idx_N" suffix on the name
@@ -202,7 +252,7 @@ class SegmentationModule(RetrievalTask):
         )
 
     def _log_metrics(self, split: str) -> None:
-        metrics = self.metrics[split]
+        metrics = cast(MetricCollection, self.metrics[split])
         if not metrics["iou"].update_called:
             return
         scores = metrics.compute()

@@ -203,6 +203,8 @@ class HardNegativeMiner:
     def _distances(self, query: int, rows: np.ndarray | None) -> np.ndarray:
         """Squared descriptor distances d^2(q, t) (Eq. 3.5) to the cached database ``rows``
         (all rows when None, without copying the cache)."""
+        assert self._db is not None and self._db_sq_norms is not None  # mine() checks the cache
+        assert self._queries is not None
         q = self._queries[query]
         db = self._db if rows is None else self._db[torch.from_numpy(rows)]
         norms = self._db_sq_norms if rows is None else self._db_sq_norms[torch.from_numpy(rows)]

@@ -10,6 +10,10 @@ The stages, each a folder on disk:
    horizon level of the localization images.
 4. :func:`build_retrain2`: pseudo-labelled + horizon-adjusted source images, the
    *Retrained-2* training set.
+
+Beside step 2, :func:`select_class_balanced` (class-balanced self-training, CBST) keeps,
+in every train/val query image, the most confident pixels of each class as labels
+(the rest void) instead of trusting every pixel of a few confident images.
 """
 
 from semloc.weak.horizon import (
@@ -22,15 +26,18 @@ from semloc.weak.horizon import (
 from semloc.weak.predict import predict_masks, read_confidence
 from semloc.weak.retrain_sets import build_retrain2
 from semloc.weak.select import select_pseudo_labels
+from semloc.weak.self_training import class_thresholds, select_class_balanced
 
 __all__ = [
     "adjust_dataset",
     "adjust_horizon",
     "build_retrain2",
+    "class_thresholds",
     "estimate_horizon",
     "horizon_from_pitch",
     "predict_masks",
     "read_confidence",
+    "select_class_balanced",
     "select_pseudo_labels",
     "table_horizon",
 ]

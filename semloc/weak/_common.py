@@ -98,7 +98,7 @@ def training_table(df: pd.DataFrame, root: Path, source: str) -> GeoImageTable:
     coordinates get an empty positives mapping, which the table contract accepts.
     """
     has_positions = bool(df[["lat", "lon"]].notna().all().all())
-    positives = None if has_positions else {}
+    positives: dict[str, list[str]] | None = None if has_positions else {}
     return GeoImageTable(df, root=root, positives=positives, source=source)
 
 
@@ -114,3 +114,62 @@ def random_split(n: int, train_fraction: float, seed: int) -> np.ndarray:
     labels = np.full(n, "val", dtype=object)
     labels[order[: int(round(train_fraction * n))]] = "train"
     return labels
+
+
+def load_predicted(predicted: GeoImageTable | str | Path) -> GeoImageTable:
+    """The manifest table of :func:`~semloc.weak.predict.predict_masks` (folder, file or table)."""
+    table = predicted if isinstance(predicted, GeoImageTable) else GeoImageTable.load(predicted)
+    if "gt_label_path" not in table.df.columns:
+        raise SemlocInputError(
+            f"{table.source}: no column 'gt_label_path': not a manifest written by predict_masks"
+        )
+    return table
+
+
+def query_rows(table: GeoImageTable, traversals: list[str] | None) -> np.ndarray:
+    """Mask of the query rows of ``traversals`` (of every query traversal when None).
+
+    Raises naming the traversals that hold no query image: pseudo labels are taken from
+    query images only, never from the database that localization searches.
+    """
+    queries = table.query_traversals()
+    if traversals is None:
+        traversals = queries
+    bad = sorted(set(traversals) - set(queries))
+    if bad:
+        raise SemlocInputError(
+            f"{table.source}: not query traversal(s): {', '.join(bad)}; "
+            f"query traversals: {', '.join(queries)}"
+        )
+    return (table.column("role") == "query") & np.isin(table.column("traversal"), traversals)
+
+
+def pseudo_training_set(
+    rows: GeoImageTable, label_paths: list[str], splits: np.ndarray, out: Path
+) -> GeoImageTable:
+    """``rows`` as pseudo-labelled training rows, saved later as ``out/manifest.csv``.
+
+    ``label_path`` becomes ``label_paths`` (absolute), ``split`` the given train/val
+    ``splits``, ``origin`` ``pseudo``; the image's split in the dataset is kept as
+    ``source_split``.
+    """
+    df = rows.df.assign(
+        label_path=label_paths,
+        source_split=rows.column("split"),
+        split=splits,
+        origin="pseudo",
+    )
+    return training_table(df, out, source=str(out / "manifest.csv"))
+
+
+LOCALIZATION_DIR = "localization"  # the localization table beside a training set
+
+
+def localization_table(table: GeoImageTable, picked: list[int], root: Path) -> GeoImageTable:
+    """Every row of a predicted table but ``picked``, with the dataset's own labels back in
+    ``label_path``: the table localization is evaluated on beside a training set."""
+    keep = np.ones(len(table), dtype=bool)
+    keep[picked] = False
+    rest = table.subset(keep)
+    df = rest.df.assign(label_path=rest.column("gt_label_path")).drop(columns="gt_label_path")
+    return GeoImageTable(df, root=root, positives=rest.positives, source=str(root))

@@ -4,7 +4,8 @@ The thesis segmented every image of the RobotCar Seasons traversals with the
 CamVid-pretrained DeepLabV3+ and then picked the best-segmented ones as training
 labels. :func:`predict_masks` does the first part for any dataset: per image it
 writes the predicted class ids, their colour-coded rendering (the input of the SD
-network) and confidence statistics that :mod:`semloc.weak.select` ranks by.
+network), the per-pixel confidence that :mod:`semloc.weak.self_training` thresholds
+per class, and the per-image statistics that :mod:`semloc.weak.select` ranks by.
 
 Layout of ``out``::
 
@@ -12,6 +13,8 @@ Layout of ``out``::
     labels/<path>.png             uint8 class ids at the image's own resolution (<path>: the
                                   row's image path, suffix .png; see ``output_key``)
     colour/<path>.png             CamVid colours of the same labels
+    maxprob/<path>.png            uint8 round(255 x max softmax probability) per pixel, at the
+                                  labels' resolution (the confidence of each label)
     confidence.csv                one row of statistics per image (CONFIDENCE_COLUMNS)
     manifest.csv                  the dataset's table: ``path`` absolute, ``label_path`` the
                                   predicted labels (relative, "" where not predicted),
@@ -19,7 +22,7 @@ Layout of ``out``::
 
 Images are processed batch by batch (bounded memory). Each image's files are written
 atomically and then its statistics row appended, so an interrupted run resumes with
-the images that have both files and a row.
+the images that have all three files and a row.
 """
 
 from __future__ import annotations
@@ -60,6 +63,9 @@ STAT_COLUMNS = ("mean_max_prob", "mean_entropy", "coverage", *CLASS_COLUMNS)
 CONFIDENCE_COLUMNS = ("path", "traversal", "role", "frame", *STAT_COLUMNS)
 CONFIDENCE_FILE = "confidence.csv"
 ECHO = "predict.json"
+LABELS_DIR = "labels"
+MAXPROB_DIR = "maxprob"
+IMAGE_DIRS = (LABELS_DIR, "colour", MAXPROB_DIR)  # one PNG per image in each
 
 
 def load_segmentation_model(checkpoint: str | Path) -> SegmentationFn:
@@ -73,8 +79,12 @@ def load_segmentation_model(checkpoint: str | Path) -> SegmentationFn:
     return module.predict_probs
 
 
-def confidence_stats(probs: Tensor) -> tuple[np.ndarray, dict[str, float]]:
-    """Argmax labels (H, W) uint8 and the statistics of one (C, H, W) probability map.
+def confidence_stats(probs: Tensor) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """Argmax labels, max-probability map and statistics of one (C, H, W) probability map.
+
+    The labels are (H, W) uint8 class ids, the map (H, W) uint8 round(255 x max
+    probability): 256 levels are enough to rank pixels by confidence, and a PNG stores
+    them without loss.
 
     Statistics: mean max-probability, mean entropy (nats), coverage (number of classes
     on at least 1 % of the pixels) and the pixel fraction of each class.
@@ -88,7 +98,8 @@ def confidence_stats(probs: Tensor) -> tuple[np.ndarray, dict[str, float]]:
         "coverage": int((fractions >= COVERAGE_MIN_FRACTION).sum()),
         **{col: float(f) for col, f in zip(CLASS_COLUMNS, fractions, strict=True)},
     }
-    return labels.to(torch.uint8).numpy(), stats
+    levels = (max_prob * 255).round().clamp(0, 255).to(torch.uint8)
+    return labels.to(torch.uint8).numpy(), levels.numpy(), stats
 
 
 def read_confidence(path: str | Path) -> pd.DataFrame:
@@ -190,13 +201,14 @@ class _ConfidenceLog:
 
 
 def _predicted_rows(out: Path, table: GeoImageTable, keys: list[str]) -> set[str]:
-    """Absolute image paths whose label and colour files and statistics row all exist."""
+    """Absolute image paths whose label, colour and max-probability files and statistics row
+    all exist."""
     log = out / CONFIDENCE_FILE
     logged = set(read_confidence(log)["path"]) if log.is_file() else set()
     return {
         path
         for path, key in zip(table.paths(), keys, strict=True)
-        if path in logged and (out / "labels" / key).is_file() and (out / "colour" / key).is_file()
+        if path in logged and all((out / folder / key).is_file() for folder in IMAGE_DIRS)
     }
 
 
@@ -253,17 +265,21 @@ def predict_masks(
         done = _predicted_rows(out, table, keys)
         todo = np.flatnonzero(wanted & ~np.isin(table.paths(), list(done))).tolist()
         if todo and model is None:
+            assert checkpoint is not None  # exactly one of checkpoint and model, checked above
             model = load_segmentation_model(checkpoint)
         columns = (TextColumn("segment"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
         with Progress(*columns, console=Console(stderr=True), disable=not progress) as bar:
             task = bar.add_task("segment", total=len(todo))
             items = ((i, Path(table.df.at[i, "path"])) for i in todo)
             for rows, sizes, inputs in _batches(items, image_size, batch_size):
+                assert model is not None  # loaded above whenever there is a row to do
                 probs = _probabilities(model, inputs)
                 for j, (row, size) in enumerate(zip(rows, sizes, strict=True)):
-                    labels, stats = confidence_stats(_at_size(probs[j : j + 1], size)[0])
-                    save_png(out / "labels" / keys[row], labels)
+                    probs_j = _at_size(probs[j : j + 1], size)[0]
+                    labels, max_prob, stats = confidence_stats(probs_j)
+                    save_png(out / LABELS_DIR / keys[row], labels)
                     save_png(out / "colour" / keys[row], colorize(labels))
+                    save_png(out / MAXPROB_DIR / keys[row], max_prob)
                     record = table.df.loc[row, ["path", "traversal", "role", "frame"]].to_dict()
                     log.write({**record, **stats})
                 bar.advance(task, len(rows))
@@ -300,7 +316,7 @@ def _finish(out: Path, table: GeoImageTable, keys: list[str]) -> GeoImageTable:
     )
     predicted = np.isin(table.paths(), list(done))
     table = table.rebased(
-        out, table.paths(), label_path=np.where(predicted, [f"labels/{k}" for k in keys], "")
+        out, table.paths(), label_path=np.where(predicted, [f"{LABELS_DIR}/{k}" for k in keys], "")
     )
     table.save(out / "manifest.csv")
     return table

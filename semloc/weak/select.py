@@ -43,17 +43,20 @@ from semloc.errors import SemlocInputError
 from semloc.geo import haversine
 from semloc.io import write_text_atomic
 from semloc.weak._common import (
+    LOCALIZATION_DIR,
+    load_predicted,
+    localization_table,
     prepare_output,
+    pseudo_training_set,
+    query_rows,
     random_split,
     refuse_same_folder,
     table_id,
-    training_table,
 )
 from semloc.weak.predict import CONFIDENCE_FILE, read_confidence
 
 ECHO = "selection.json"
 SELECTED_FILE = "selected.csv"
-LOCALIZATION_DIR = "localization"
 RECORD_COLUMNS = ("path", "traversal", "frame", "source_split", "split")
 
 
@@ -89,15 +92,6 @@ def _route_span(rows: pd.DataFrame, gps: bool) -> float:
     return float(rows["frame"].max() - rows["frame"].min())
 
 
-def _load_predicted(predicted: GeoImageTable | str | Path) -> GeoImageTable:
-    table = predicted if isinstance(predicted, GeoImageTable) else GeoImageTable.load(predicted)
-    if "gt_label_path" not in table.df.columns:
-        raise SemlocInputError(
-            f"{table.source}: no column 'gt_label_path': not a manifest written by predict_masks"
-        )
-    return table
-
-
 def _candidates(
     table: GeoImageTable,
     confidence: pd.DataFrame,
@@ -105,20 +99,9 @@ def _candidates(
     min_coverage: int,
 ) -> pd.DataFrame:
     """Query rows with predicted labels, statistics and enough classes (index: table row)."""
-    df = table.df
-    queries = set(df.loc[df["role"] == "query", "traversal"])
-    if traversals is not None:
-        bad = sorted(set(traversals) - queries)
-        if bad:
-            raise SemlocInputError(
-                f"{table.source}: not query traversal(s): {', '.join(bad)}; "
-                f"query traversals: {', '.join(sorted(queries))}"
-            )
+    wanted = query_rows(table, traversals) & (table.column("label_path") != "")
     stats = confidence.drop(columns=["traversal", "role", "frame"]).set_index("path")
-    rows = df[(df["role"] == "query") & (df["label_path"] != "")]
-    if traversals is not None:
-        rows = rows[rows["traversal"].isin(traversals)]
-    rows = rows.join(stats, on="path", how="inner")
+    rows = table.df[wanted].join(stats, on="path", how="inner")
     rows = rows[rows["coverage"] >= min_coverage]
     if rows.empty:
         raise SemlocInputError(
@@ -160,7 +143,7 @@ def select_pseudo_labels(
     localization table (see the module docstring).
     """
     out = Path(out)
-    table = _load_predicted(predicted)
+    table = load_predicted(predicted)
     if table.root is not None:
         refuse_same_folder(out, table.root)
     if per_traversal < 1:
@@ -195,34 +178,12 @@ def select_pseudo_labels(
     }
     prepare_output(out, ECHO, echo)
     splits = random_split(len(picked), train_fraction, seed)
-    training = _training_set(table, picked, splits, out)
-    localization = _localization_table(table, picked, out / LOCALIZATION_DIR)
+    picks = table.subset(picked)
+    training = pseudo_training_set(picks, picks.absolute("label_path"), splits, out)
+    localization = localization_table(table, picked, out / LOCALIZATION_DIR)
     record = candidates.loc[picked].assign(source_split=table.column("split")[picked], split=splits)
     columns = [*RECORD_COLUMNS, "mean_max_prob", "mean_entropy", "coverage"]
     write_text_atomic(out / SELECTED_FILE, record[columns].to_csv(index=False))
     training.save(out / "manifest.csv")
     localization.save(out / LOCALIZATION_DIR / "manifest.csv")
     return training, localization
-
-
-def _training_set(
-    table: GeoImageTable, picked: list[int], splits: np.ndarray, out: Path
-) -> GeoImageTable:
-    """The picked rows with their pseudo labels (absolute paths) and train/val split."""
-    training = table.subset(picked)
-    df = training.df.assign(
-        label_path=training.absolute("label_path"),
-        source_split=training.column("split"),
-        split=splits,
-        origin="pseudo",
-    )
-    return training_table(df, out, source=str(out / "manifest.csv"))
-
-
-def _localization_table(table: GeoImageTable, picked: list[int], root: Path) -> GeoImageTable:
-    """Every row but the picks, with the dataset's own labels back in ``label_path``."""
-    keep = np.ones(len(table), dtype=bool)
-    keep[picked] = False
-    rest = table.subset(keep)
-    df = rest.df.assign(label_path=rest.column("gt_label_path")).drop(columns="gt_label_path")
-    return GeoImageTable(df, root=root, positives=rest.positives, source=str(root))

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from torch import nn
 
@@ -61,20 +61,22 @@ def _build_segmentation(**arguments: Any) -> SegmentationNet:
 
 
 def _fusion_arguments(net: FusionNet) -> dict[str, Any]:
-    conv1, pool, conv2, dropout = (net.features[i] for i in (0, 2, 3, 5))
+    conv1, conv2 = (cast(nn.Conv1d, net.features[i]) for i in (0, 3))
+    pool, dropout = cast(nn.MaxPool1d, net.features[2]), cast(nn.Dropout, net.features[5])
     return {
         "in_dim": net.in_dim,
         "conv1": [conv1.out_channels, conv1.kernel_size[0]],
         "pool": [pool.kernel_size, pool.stride],
         "conv2": [conv2.out_channels, conv2.kernel_size[0]],
         "dropout": dropout.p,
-        "fc_hidden": net.head[0].out_features,
+        "fc_hidden": cast(nn.Linear, net.head[0]).out_features,
         "out_dim": net.out_dim,
     }
 
 
 def _build_fusion(conv1: list[int], pool: list[int], conv2: list[int], **rest: Any) -> FusionNet:
-    return FusionNet(conv1=tuple(conv1), pool=tuple(pool), conv2=tuple(conv2), **rest)
+    c1, p, c2 = (cast(tuple[int, int], tuple(v)) for v in (conv1, pool, conv2))  # pairs
+    return FusionNet(conv1=c1, pool=p, conv2=c2, **rest)
 
 
 ARCHITECTURES: dict[str, Architecture] = {

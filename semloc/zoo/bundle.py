@@ -1,6 +1,6 @@
 """Zoo bundles on disk: written atomically, pinned by ``SHA256SUMS``, read without running code.
 
-A bundle is a folder (DESIGN.md, "Zoo bundle"). Its ``SHA256SUMS`` lists every other
+A bundle is a folder (docs/architecture.md, "Zoo bundle"). Its ``SHA256SUMS`` lists every other
 file in the ``sha256sum`` format (``<hex>  <relative path>``), so ``sha256sum -c
 SHA256SUMS`` checks it too. :func:`verify_bundle` runs before anything of a bundle is
 read: a changed, truncated or missing file is refused with a

@@ -32,6 +32,7 @@ def _cmd_export(args: argparse.Namespace) -> None:
             traversals=args.traversal,
             w=args.w,
             fusion_model=args.fusion_model,
+            rule=args.fusion_rule,
             k=args.k,
             name=args.name,
         )
@@ -126,6 +127,12 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     p.add_argument("--traversal", nargs="+", default=None, help="map traversals (default: all)")
     p.add_argument("--w", type=float, default=None, help="Eq. 3.6 W (default: chosen on val)")
     p.add_argument("--fusion-model", default=None, help="feature-level fusion bundle instead")
+    p.add_argument(
+        "--fusion-rule",
+        choices=["eq3.6", "adaptive"],
+        default="eq3.6",
+        help="decision-level rule: Eq. 3.6 with one W, or a W per query (fitted on val)",
+    )
     p.add_argument("--k", type=int, default=10, help="length of the fused top-K lists")
     p.set_defaults(func=_cmd_export)
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 import importlib
 import inspect
 import os
-import pickle
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,8 +33,9 @@ from torch import nn
 
 from semloc import __version__
 from semloc.descriptors.handcrafted import descriptor_dim
-from semloc.errors import SemlocInputError, require_file
+from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
+from semloc.models.checkpoint import read_checkpoint
 from semloc.zoo.architectures import Architecture, architecture_of, build_network
 from semloc.zoo.bundle import plain, sha256_file, write_yaml, writing_bundle
 from semloc.zoo.model import (
@@ -59,7 +59,7 @@ TASKS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "semloc.tasks.segmentation.SegmentationModule": (
         "semloc.tasks.segmentation",
         "SegmentationModule",
-        {"encoder_weights": None},
+        {"encoder_weights": None, "init_checkpoint": None},
     ),
     "semloc.tasks.fusion.FusionModule": ("semloc.tasks.fusion", "FusionModule", {}),
 }
@@ -74,19 +74,6 @@ DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
 # ------------------------------------------------------------------------- checkpoints
-def read_checkpoint(path: Path) -> dict[str, Any]:
-    """A Lightning checkpoint read without unpickling code (``weights_only=True``)."""
-    require_file(path, "checkpoint")
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError, OSError) as exc:
-        reason = " ".join(str(exc).split())[:200]
-        raise SemlocInputError(f"{path}: not a readable checkpoint ({reason})") from None
-    if not isinstance(saved, dict) or "state_dict" not in saved:
-        raise SemlocInputError(f"{path}: not a Lightning checkpoint (no state_dict)")
-    return saved
-
-
 def lightning_class(saved: dict[str, Any], path: Path) -> str:
     """The checkpoint's LightningModule class path, which must be one of :data:`TASKS`."""
     hparams = saved.get("hyper_parameters") or {}
@@ -182,7 +169,8 @@ def _input_spec(
         return {"modality": modality, "dim": net.in_dim, "normalisation": "zero-centred inside"}
     if image_size is None or len(image_size) != 2:
         raise SemlocInputError(f"a {task} network needs its image size (H, W), got {image_size}")
-    normaliser = net.backbone if task == "place_recognition" else net
+    # Backbone or SegmentationNet: both carry their ``mean`` and ``std`` tuples
+    normaliser: Any = net.backbone if task == "place_recognition" else net
     return {
         "modality": modality,
         "image_size": [int(v) for v in image_size],
@@ -317,9 +305,8 @@ def export_checkpoint(
     data = dict(saved.get(DATAMODULE_KEY) or {})
     defaults = inspect.signature(GeoDataModule).parameters
     task = architecture_of(net).task
-    modality = {"segmentation": "rgb", "fusion": "descriptors"}.get(
-        task, data.get("modality", "rgb")
-    )
+    fixed = {"segmentation": "rgb", "fusion": "descriptors"}.get(task)
+    modality = fixed or data.get("modality", "rgb")
     return export_network(
         net,
         out,

@@ -45,6 +45,7 @@ from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic, write_with_atomic
+from semloc.retrieval.adaptive import AdaptiveFusion, fit_adaptive
 from semloc.retrieval.hybrid import fuse, select_w
 from semloc.retrieval.index import DescriptorIndex, build_index
 from semloc.retrieval.methods import LOCALIZER_LISTS, localizer_fused_name
@@ -109,7 +110,7 @@ class Localization:
 
 # ------------------------------------------------------------------------- describing
 def describe_queries(
-    segmenter: SegmentationModel,
+    segmenter: ZooModel,
     ld: ZooModel,
     sd: ZooModel,
     images: ImageInput,
@@ -117,6 +118,8 @@ def describe_queries(
 ) -> dict[str, np.ndarray]:
     """``{"ld", "sd"[, "fused"]}`` descriptors ``(B, D)`` of images: LD on the photographs,
     SD on their colour-coded segmentations, the fusion network on ``[SD || LD]``."""
+    if not isinstance(segmenter, SegmentationModel):
+        raise SemlocInputError(f"{segmenter.path}: not a segmentation bundle")
     photos = images if isinstance(images, Tensor) else image_arrays(images, "rgb")
     masks = [colorize(labels) for labels in segmenter.segment(photos)]
     out = {"ld": ld.describe(photos).numpy(), "sd": sd.describe(masks).numpy()}
@@ -159,6 +162,7 @@ class Localizer:
         self.models, self.indexes, self.table = models, indexes, table
         self.reference = reference
         self.k = int(spec["fusion"]["k"])
+        self.adaptive = _adaptive_rule(spec["fusion"], str(folder / LOCALIZER_FILE))
         self._thumbnails: np.ndarray | None = None
 
     # ------------------------------------------------------------------ loading
@@ -182,6 +186,8 @@ class Localizer:
             role: load_model_bundle(_inside(folder, rel, where), verify=False)
             for role, rel in spec["models"].items()
         }
+        if not isinstance(models["segmentation"], SegmentationModel):
+            raise SemlocInputError(f"{where}: models.segmentation is not a segmentation bundle")
         indexes = {}
         for method, rel in spec["map"]["indexes"].items():
             index_dir = _inside(folder, rel, where)
@@ -211,8 +217,10 @@ class Localizer:
         return found
 
     def fuse(self, sd: SearchResult, ld: SearchResult) -> SearchResult:
-        """Eq. 3.6 for each query row, normalised together with the reference population."""
+        """Eq. 3.6 (or the query-adaptive rule) for each query row, normalised together
+        with the reference population."""
         ref, w = self.reference, float(self.spec["fusion"]["w"])
+        assert ref is not None, "decision-level fusion reads a reference population"
         rows = []
         for i in range(len(sd.indices)):
             both = [
@@ -222,7 +230,10 @@ class Localizer:
                 )
                 for name, mine in (("sd", sd), ("ld", ld))
             ]
-            fused = fuse(both[0], both[1], w)
+            if self.adaptive is None:
+                fused = fuse(both[0], both[1], w)
+            else:
+                fused = self.adaptive.fuse(both[0], both[1])
             rows.append((fused.indices[-1], fused.distances[-1]))
         return SearchResult(np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows]))
 
@@ -257,7 +268,8 @@ class Localizer:
     @property
     def fused_name(self) -> str:
         """The registry name of the fused list (``hybrid_dl`` or ``hybrid_fl``)."""
-        return localizer_fused_name(self.spec["fusion"]["method"] == "feature")
+        fusion = self.spec["fusion"]
+        return localizer_fused_name(fusion["method"] == "feature", fusion.get("rule", "eq3.6"))
 
     def localize(self, image: ImageInput, k: int = 5) -> Localization:
         """Where one image (a path, PIL image, array or ``(3, H, W)`` tensor) was taken."""
@@ -274,6 +286,17 @@ class Localizer:
         h, w = self.spec["map"]["thumbnails"]["size"]
         r, c = divmod(index, THUMB_COLUMNS)
         return self._thumbnails[r * h : (r + 1) * h, c * w : (c + 1) * w]
+
+
+def _adaptive_rule(fusion: dict[str, Any], where: str) -> AdaptiveFusion | None:
+    """The query-adaptive model of a decision-level bundle whose ``rule`` is ``adaptive``
+    (validated shapes and values), None for Eq. 3.6 and feature-level fusion."""
+    rule = fusion.get("rule", "eq3.6")
+    if fusion.get("method") != "decision" or rule == "eq3.6":
+        return None
+    if rule != "adaptive":
+        raise SemlocInputError(f"{where}: fusion.rule must be eq3.6 or adaptive, got {rule!r}")
+    return AdaptiveFusion.from_dict(fusion.get("adaptive") or {}, where=f"{where}: fusion.adaptive")
 
 
 def _read_reference(path: Path) -> dict[str, SearchResult]:
@@ -369,6 +392,7 @@ def export_localizer(
     traversals: Sequence[str] | None = None,
     w: float | None = None,
     fusion_model: str | os.PathLike | None = None,
+    rule: str = "eq3.6",
     k: int = 10,
     name: str | None = None,
     thumbnail_height: int = 48,
@@ -380,9 +404,13 @@ def export_localizer(
     split of the LD model's training (its ``training.yaml``) gives the validation queries,
     on which ``W`` is chosen (:func:`semloc.retrieval.hybrid.select_w`) unless given, and whose
     top-``k`` lists become the fusion reference; the test queries are scored for
-    ``metrics.json``. ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``)
-    switches to feature-level fusion.
+    ``metrics.json``. ``rule="adaptive"`` fits the query-adaptive weight model
+    (:func:`semloc.retrieval.adaptive.fit_adaptive`) on the same validation lists instead.
+    ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``) switches to
+    feature-level fusion.
     """
+    if rule not in ("eq3.6", "adaptive"):
+        raise SemlocInputError(f"fusion rule must be eq3.6 or adaptive, got {rule!r}")
     from semloc.zoo.evaluate import datamodule_for
 
     models = {"segmentation": load(segmentation), "ld": load(ld), "sd": load(sd)}
@@ -421,7 +449,11 @@ def export_localizer(
         localizer = Localizer(tmp, spec, models, loaded, database, None)
         if fusion_model is None:
             val_found = localizer.search(_describe_table(models, val))
-            if w is None:
+            adaptive = None
+            if rule == "adaptive":
+                weights, _ = fit_adaptive(val_found["sd"], val_found["ld"], val, database)
+                w, adaptive = weights.fixed_w, weights.to_dict()
+            elif w is None:
                 w, _ = select_w(val_found["sd"], val_found["ld"], val, database)
             parts = ("indices", "distances")
             arrays = {f"{m}_{part}": getattr(val_found[m], part) for m in METHODS for part in parts}
@@ -433,6 +465,9 @@ def export_localizer(
                 "reference": REFERENCE_FILE,
                 "reference_queries": f"{len(val)} validation queries",
             }
+            if adaptive is not None:
+                spec["fusion"] |= {"rule": "adaptive", "adaptive": adaptive}
+            localizer.adaptive = _adaptive_rule(spec["fusion"], str(tmp / LOCALIZER_FILE))
             localizer.reference = _read_reference(tmp / REFERENCE_FILE)
         metrics = _test_metrics(localizer, test, _describe_table(models, test))
         write_json_atomic(tmp / METRICS_FILE, {"split": "test", "queries": len(test), **metrics})

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -86,8 +86,10 @@ class ZooModel(nn.Module):
 
     def preprocess(self, inputs: ImageInput) -> Tensor:
         """The network's input batch for ``inputs``, built as in training."""
-        if self.modality == "descriptors":
-            return vector_batch(inputs, int(self.spec["input"]["dim"]))
+        if self.modality == "descriptors":  # vectors: an array, tensor or nested sequence
+            return vector_batch(cast("np.ndarray | Tensor", inputs), int(self.spec["input"]["dim"]))
+        if self.image_size is None:
+            raise SemlocInputError(f"{self.path}: model.yaml gives no input.image_size")
         return image_batch(inputs, self.image_size, self.modality)
 
     def describe(self, inputs: ImageInput) -> Tensor:
@@ -117,6 +119,7 @@ class SegmentationModel(ZooModel):
         The probabilities are resized back bilinearly before the argmax, as
         ``semloc segment predict`` does.
         """
+        batch: Tensor | list[np.ndarray]
         if isinstance(images, Tensor):
             batch = images[None] if images.ndim == 3 else images
             sizes = [tuple(batch.shape[-2:])] * len(batch)

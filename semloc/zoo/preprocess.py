@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -23,7 +24,7 @@ import torch.nn.functional as F
 from PIL import Image
 from torch import Tensor
 
-from semloc.data.datasets import build_transform
+from semloc.data.datasets import Modality, build_transform
 from semloc.data.images import load_label, load_rgb
 from semloc.data.palette import colorize
 from semloc.errors import SemlocInputError
@@ -88,7 +89,7 @@ def image_batch(images: ImageInput, image_size: Sequence[int], modality: str) ->
         if modality == "segmentation":
             return F.interpolate(batch, size=size, mode="nearest")
         return F.interpolate(batch, size=size, mode="bilinear", align_corners=False)
-    transform = build_transform(size, modality=modality)
+    transform = build_transform(size, modality=cast(Modality, modality))  # rgb | segmentation
     return torch.stack([transform(image=a)["image"] for a in image_arrays(images, modality)])
 
 

@@ -209,5 +209,5 @@ def read_camvid(root: str | Path, label_cache: str | Path | None = None) -> GeoI
                     "label_path": relative_posix(_label_for(image, annotations, cache), root),
                 }
             )
-    records.sort(key=lambda r: Path(r["path"]).name)  # drive, then frame number
+    records.sort(key=lambda r: Path(str(r["path"])).name)  # drive, then frame number
     return GeoImageTable.from_records(records, root=root, positives={}, source=str(root))

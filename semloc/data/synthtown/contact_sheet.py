@@ -6,6 +6,7 @@ each traversal, every RGB image directly above its CamVid-coloured label map.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +61,6 @@ def save_contact_sheets(
             tiles, min(columns, len(tiles)), f"{trav} ({conditions}), {len(rows)} images"
         )
         target = out_dir / f"contact_{trav}.png"
-        write_with_atomic(target, lambda p, s=sheet: s.save(p, format="PNG"))
+        write_with_atomic(target, partial(sheet.save, format="PNG"))
         written.append(target)
     return written

@@ -54,8 +54,8 @@ def _plan_frame(
     s = float(s % route.length if route.closed else np.clip(s, 0.0, route.length))
     direction = -1.0 if rng.random() < trav.reverse_prob else 1.0
     lane = trav.lane_m + rng.normal(0, trav.lane_jitter_m)
-    xy, yaw = route.pose(s, direction * lane)
-    yaw = float(yaw) + (np.pi if direction < 0 else 0.0)
+    xy, route_yaw = route.pose(s, direction * lane)
+    yaw = float(route_yaw) + (np.pi if direction < 0 else 0.0)
     width, rows = size
     camera = Camera(
         x=float(xy[0]),

@@ -23,6 +23,7 @@ import os
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
+from functools import partial
 from multiprocessing import get_all_start_methods, get_context
 from pathlib import Path
 
@@ -152,18 +153,9 @@ def _render_chunk(jobs: list[tuple[FramePlan, str, str]]) -> int:
     for plan, folder, city in jobs:
         frame = _CACHES[city].render(plan)
         rgb, labels = (Path(folder) / p for p in _paths(plan))
-        write_with_atomic(
-            labels,
-            lambda p, a=frame.labels: Image.fromarray(a).save(
-                p, format="PNG", compress_level=PNG_LEVEL
-            ),
-        )
-        write_with_atomic(
-            rgb,
-            lambda p, a=frame.rgb: Image.fromarray(a).save(
-                p, format="PNG", compress_level=PNG_LEVEL
-            ),
-        )
+        for target, array in ((labels, frame.labels), (rgb, frame.rgb)):
+            save = Image.fromarray(array).save
+            write_with_atomic(target, partial(save, format="PNG", compress_level=PNG_LEVEL))
     return len(jobs)
 
 

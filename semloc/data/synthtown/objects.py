@@ -14,9 +14,11 @@ columns so builders and shaders agree on them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -187,7 +189,9 @@ class ObjectBuilder:
     def build(self) -> ObjectTable:
         """The accumulated rows as column arrays."""
         n = len(self.rows)
-        cols = list(zip(*self.rows, strict=True)) if n else [[]] * len(_COLUMNS)
+        cols: list[Sequence[Any]] = [[]] * len(_COLUMNS)
+        if n:
+            cols = list(zip(*self.rows, strict=True))
         return ObjectTable(
             a=np.array(cols[0], dtype=np.float64).reshape(n, 2),
             b=np.array(cols[1], dtype=np.float64).reshape(n, 2),

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class Surface:
         )
 
 
-def _cases(sf: Surface, case: np.ndarray, functions) -> Iterator[tuple[np.ndarray, object]]:
+def _cases(sf: Surface, case: np.ndarray, functions) -> Iterator[tuple[np.ndarray, Any]]:
     """``(mask, functions[c](pixels))`` for every value c of ``case`` that occurs."""
     for value, fn in enumerate(functions):
         mask = case == value

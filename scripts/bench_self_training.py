@@ -1,0 +1,174 @@
+"""Weak supervision that improves the target: condition augmentation and class-balanced
+self-training on SynthTown, against the thesis's image-level selection and an oracle.
+
+1. Teacher on the labelled source city (the CamVid stand-in; thesis Section 3.2), once
+   with the mild colour jitter semloc used so far (``augment: colour``) and once with
+   the ``conditions`` preset (night-level darkening, fog, rain, snow, noise, blur).
+2. The better teacher labels the target city's query traversals. Students, all with the
+   same budget (``--student-epochs``) and the ``conditions`` augmentation:
+   - ``retrained1`` / ``retrained2``: the thesis's Retrained-1 on the ~N most confident
+     whole images per traversal (image-level selection, every pixel trusted, student
+     from ImageNet), and Retrained-2 (+ the source images moved to the target horizon);
+   - ``cbst_round1``: class-balanced pixel selection (each class's top ``keep``
+     fraction of confident pixels, the rest void) over the train/val query images,
+     student initialised from the teacher;
+   - ``cbst_round2``: round 1's student re-labels, a new student starts from it.
+3. ``oracle``: the same budget on the same train/val query images with their
+   ground-truth labels (SynthTown has them; used only to measure).
+
+mIoU per condition on held-out test-split images (never used for training by any
+model; at most ``--per-condition`` per condition, ground truth used only to measure).
+Writes ``synthtown_weak`` maps into benchmarks/results/segmentation.json (the other
+keys are kept) and the command beside them.
+
+Usage: python scripts/bench_self_training.py [--preset small] [--teacher-epochs 20]
+       [--student-epochs 8] [--keep 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_segmentation import REPO, fit, load, per_condition_miou
+
+from semloc.data.readers import read_dataset
+from semloc.data.table import GeoImageTable
+from semloc.io import write_json_atomic
+from semloc.weak import (
+    adjust_dataset,
+    build_retrain2,
+    predict_masks,
+    select_class_balanced,
+    select_pseudo_labels,
+    table_horizon,
+)
+from semloc.weak._common import random_split  # the thesis 75/25 split of a training set
+
+SIZE = (120, 160)
+
+
+def oracle_table(data: GeoImageTable, out: Path, seed: int) -> Path:
+    """The train/val query images of the target with their ground-truth labels, split
+    75/25 like the pseudo-labelled sets (a segmentation training set: roles query)."""
+    rows = (data.column("role") == "query") & np.isin(data.column("split"), ["train", "val"])
+    picked = data.subset(rows)
+    table = picked.rebased(
+        out,
+        picked.absolute("path"),
+        label_path=picked.absolute("label_path"),
+        source_split=picked.column("split"),
+        split=random_split(len(picked), 0.75, seed),
+    )
+    table.save(out / "manifest.csv")
+    return out
+
+
+def held_out(data: GeoImageTable) -> GeoImageTable:
+    """Test-split images (database and queries): no model trains on them."""
+    return data.subset(data.rows_of_split("test"))
+
+
+def student(name: str, root: Path, work: Path, epochs: int, init: Path | None) -> Path:
+    extra = ["--data.augment=conditions"]
+    if init is not None:
+        extra += [f"--model.init_args.init_checkpoint={init}"]
+    ckpt, wall = fit("synthtown_retrain1", root, work / name, epochs, *extra)
+    print(f"{name}: {wall:.0f} s")
+    return ckpt
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--teacher-epochs", type=int, default=20)
+    parser.add_argument("--student-epochs", type=int, default=8)
+    parser.add_argument("--keep", type=float, default=0.5, help="CBST keep fraction")
+    parser.add_argument("--per-traversal", type=int, default=40, help="thesis selection")
+    parser.add_argument("--per-condition", type=int, default=30)
+    parser.add_argument("--work", default=str(REPO / "runs" / "bench-self-training"))
+    parser.add_argument("--out", default=str(REPO / "benchmarks/results/segmentation.json"))
+    args = parser.parse_args()
+    work = Path(args.work)
+    data_dir = REPO / "runs" / "data" / f"synthtown-{args.preset}-seed0"
+    if not (data_dir / "manifest.csv").is_file():
+        from semloc.data.synthtown import generate
+
+        generate(args.preset, data_dir, seed=0)
+    data = read_dataset(data_dir)
+    evaluation = held_out(data)
+    started = time.perf_counter()
+    ckpts: dict[str, Path] = {}
+    for preset in ("colour", "conditions"):
+        ckpts[f"teacher_{preset}"], wall = fit(
+            "synthtown_source",
+            data_dir / "source-city",
+            work / f"teacher_{preset}",
+            args.teacher_epochs,
+            f"--data.augment={preset}",
+        )
+        print(f"teacher {preset}: {wall:.0f} s")
+    scores = {name: per_condition_miou(load(c), evaluation, SIZE, args.per_condition)
+              for name, c in ckpts.items()}  # fmt: skip
+    teacher = max(("teacher_colour", "teacher_conditions"), key=lambda n: np.mean(
+        list(scores[n].values())))  # fmt: skip
+    predicted = work / "predicted-teacher"
+    predict_masks(ckpts[teacher], data, predicted, image_size=SIZE)
+    select_pseudo_labels(predicted, work / "retrain1", per_traversal=args.per_traversal)
+    target = table_horizon(GeoImageTable.load(predicted), max_images=200)
+    adjust_dataset(data_dir / "source-city", target, work / "adjusted")
+    build_retrain2(work / "retrain1", work / "adjusted", work / "retrain2")
+    for name in ("retrain1", "retrain2"):
+        ckpts[f"{name[:-1]}ed{name[-1]}"] = student(
+            name, work / name, work, args.student_epochs, None
+        )
+    labeller = ckpts[teacher]
+    source = predicted
+    for round_ in (1, 2):
+        selected = work / f"cbst{round_}"
+        select_class_balanced(source, selected, keep_fraction=args.keep)
+        name = f"cbst_round{round_}"
+        ckpts[name] = student(name, selected, work, args.student_epochs, labeller)
+        labeller = ckpts[name]
+        source = work / f"predicted-round{round_}"
+        if round_ == 1:
+            predict_masks(labeller, data, source, image_size=SIZE)
+    oracle = oracle_table(data, work / "oracle-set", seed=0)
+    ckpts["oracle"] = student("oracle", oracle, work, args.student_epochs, None)
+    for name in ("retrained1", "retrained2", "cbst_round1", "cbst_round2", "oracle"):
+        scores[name] = per_condition_miou(load(ckpts[name]), evaluation, SIZE, args.per_condition)
+    means = {name: round(float(np.mean(list(s.values()))), 4) for name, s in scores.items()}
+    for name, s in scores.items():
+        print(
+            f"{name}: mean {means[name]:.3f} | " + ", ".join(f"{c} {v:.3f}" for c, v in s.items())
+        )
+    out = Path(args.out)
+    payload = json.loads(out.read_text()) if out.is_file() else {"benchmark": "segmentation"}
+    if "synthtown_weak" in payload and "self_training" not in payload:
+        payload["synthtown_weak_previous"] = payload["synthtown_weak"]  # other held-out set
+    weak = {name: {c: round(v, 4) for c, v in s.items()} for name, s in scores.items()}
+    payload["synthtown_weak"] = {"teacher": weak[teacher], **weak}
+    payload["self_training"] = {
+        "command": " ".join(["python", *sys.argv]),
+        "preset": args.preset,
+        "teacher_used": teacher,
+        "epochs": {"teacher": args.teacher_epochs, "student": args.student_epochs},
+        "keep_fraction": args.keep,
+        "mean_miou": means,
+        "gap_closed": round(
+            (means["cbst_round2"] - means[teacher]) / (means["oracle"] - means[teacher]), 3
+        ) if means["oracle"] != means[teacher] else None,
+        "evaluation": f"test-split images, <= {args.per_condition} per condition",
+        "wall_s": round(time.perf_counter() - started, 1),
+    }  # fmt: skip
+    write_json_atomic(out, payload)
+    print(f"-> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
