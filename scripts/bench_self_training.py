@@ -4,7 +4,10 @@ self-training on SynthTown, against the thesis's image-level selection and an or
 1. Teacher on the labelled source city (the CamVid stand-in; thesis Section 3.2), once
    with the mild colour jitter semloc used so far (``augment: colour``) and once with
    the ``conditions`` preset (night-level darkening, fog, rain, snow, noise, blur).
-2. The better teacher labels the target city's query traversals. Students, all with the
+2. The ``colour`` teacher (semloc's default augmentation) labels the target city's query
+   traversals. (The first run of this script labelled with whichever teacher scored
+   higher on the held-out images — a selection on them; it was ``colour``, the default,
+   which is now fixed in :data:`LABELLER` so that no held-out score chooses anything.) Students, all with the
    same budget (``--student-epochs``) and the ``conditions`` augmentation:
    - ``retrained1`` / ``retrained2``: the thesis's Retrained-1 on the ~N most confident
      whole images per traversal (image-level selection, every pixel trusted, student
@@ -50,6 +53,7 @@ from semloc.weak import (
 from semloc.weak._common import random_split  # the thesis 75/25 split of a training set
 
 SIZE = (120, 160)
+LABELLER = "teacher_colour"  # the students' teacher, fixed: semloc's default augmentation
 
 
 def oracle_table(data: GeoImageTable, out: Path, seed: int) -> Path:
@@ -92,6 +96,11 @@ def main() -> int:
     parser.add_argument("--per-condition", type=int, default=30)
     parser.add_argument("--work", default=str(REPO / "runs" / "bench-self-training"))
     parser.add_argument("--out", default=str(REPO / "benchmarks/results/segmentation.json"))
+    parser.add_argument(
+        "--score-existing",
+        action="store_true",
+        help="train nothing: score the checkpoints an earlier (maybe interrupted) run left",
+    )
     args = parser.parse_args()
     work = Path(args.work)
     data_dir = REPO / "runs" / "data" / f"synthtown-{args.preset}-seed0"
@@ -102,6 +111,8 @@ def main() -> int:
     data = read_dataset(data_dir)
     evaluation = held_out(data)
     started = time.perf_counter()
+    if args.score_existing:
+        return write_scores(args, existing_checkpoints(work), evaluation, started)
     ckpts: dict[str, Path] = {}
     for preset in ("colour", "conditions"):
         ckpts[f"teacher_{preset}"], wall = fit(
@@ -112,10 +123,7 @@ def main() -> int:
             f"--data.augment={preset}",
         )
         print(f"teacher {preset}: {wall:.0f} s")
-    scores = {name: per_condition_miou(load(c), evaluation, SIZE, args.per_condition)
-              for name, c in ckpts.items()}  # fmt: skip
-    teacher = max(("teacher_colour", "teacher_conditions"), key=lambda n: np.mean(
-        list(scores[n].values())))  # fmt: skip
+    teacher = LABELLER
     predicted = work / "predicted-teacher"
     predict_masks(ckpts[teacher], data, predicted, image_size=SIZE)
     select_pseudo_labels(predicted, work / "retrain1", per_traversal=args.per_traversal)
@@ -139,8 +147,38 @@ def main() -> int:
             predict_masks(labeller, data, source, image_size=SIZE)
     oracle = oracle_table(data, work / "oracle-set", seed=0)
     ckpts["oracle"] = student("oracle", oracle, work, args.student_epochs, None)
-    for name in ("retrained1", "retrained2", "cbst_round1", "cbst_round2", "oracle"):
-        scores[name] = per_condition_miou(load(ckpts[name]), evaluation, SIZE, args.per_condition)
+    return write_scores(args, ckpts, evaluation, started)
+
+
+def existing_checkpoints(work: Path) -> dict[str, Path]:
+    """The best checkpoint of every model an earlier run of this script finished."""
+    folders = {
+        "teacher_colour": "teacher_colour/synthtown_source",
+        "teacher_conditions": "teacher_conditions/synthtown_source",
+        "retrained1": "retrain1/synthtown_retrain1",
+        "retrained2": "retrain2/synthtown_retrain1",
+        "cbst_round1": "cbst_round1/synthtown_retrain1",
+        "cbst_round2": "cbst_round2/synthtown_retrain1",
+        "oracle": "oracle/synthtown_retrain1",
+    }
+    found = {}
+    for name, folder in folders.items():
+        ckpts = sorted((work / folder / "version_0" / "checkpoints").glob("best-*.ckpt"))
+        # a model counts only once its run finished (its last epoch's checkpoint written)
+        if ckpts and (work / folder / "version_0" / "checkpoints" / "last.ckpt").is_file():
+            found[name] = ckpts[-1]
+    return found
+
+
+def write_scores(
+    args: argparse.Namespace, ckpts: dict[str, Path], evaluation: GeoImageTable, started: float
+) -> int:
+    """Score every model per condition and merge the result into the benchmark JSON."""
+    scores = {
+        name: per_condition_miou(load(c), evaluation, SIZE, args.per_condition)
+        for name, c in ckpts.items()
+    }
+    teacher = LABELLER
     means = {name: round(float(np.mean(list(s.values()))), 4) for name, s in scores.items()}
     for name, s in scores.items():
         print(
@@ -159,9 +197,11 @@ def main() -> int:
         "epochs": {"teacher": args.teacher_epochs, "student": args.student_epochs},
         "keep_fraction": args.keep,
         "mean_miou": means,
-        "gap_closed": round(
-            (means["cbst_round2"] - means[teacher]) / (means["oracle"] - means[teacher]), 3
-        ) if means["oracle"] != means[teacher] else None,
+        "gap_closed": {
+            name: round((means[name] - means[teacher]) / (means["oracle"] - means[teacher]), 3)
+            for name in means
+            if "oracle" in means and means["oracle"] != means[teacher] and name != "oracle"
+        },
         "evaluation": f"test-split images, <= {args.per_condition} per condition",
         "wall_s": round(time.perf_counter() - started, 1),
     }  # fmt: skip

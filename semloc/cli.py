@@ -9,18 +9,62 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar
 
-from semloc.errors import SemlocInputError
-from semloc.training.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
+from semloc.errors import SemlocInputError, require_file
+from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
 
 USER_ERROR = 2
+_T = TypeVar("_T")
+
+
+def _ranged(
+    convert: Callable[[str], _T], expected: str, ok: Callable[[_T], bool]
+) -> Callable[[str], _T]:
+    """An argparse type: ``convert(text)`` when it passes ``ok``, else the parser's one-line
+    error ``argument --X: expected <expected>, got '<text>'`` (exit 2). Checked before any
+    command starts, so no bad value reaches an allocation or a file."""
+
+    def parse(text: str) -> _T:
+        try:
+            value = convert(text)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
+
+
+positive_int = _ranged(int, "an integer >= 1", lambda v: v >= 1)
+non_negative_int = _ranged(int, "an integer >= 0", lambda v: v >= 0)
+non_negative_float = _ranged(float, "a finite number >= 0", lambda v: math.isfinite(v) and v >= 0)
+positive_float = _ranged(float, "a finite number > 0", lambda v: math.isfinite(v) and v > 0)
+fraction = _ranged(float, "a number in [0, 1]", lambda v: 0.0 <= v <= 1.0)  # NaN fails too
+# by name, for the commands of lower layers that cannot import this module (semloc.zoo.cli)
+ARGUMENT_TYPES = {
+    "positive_int": positive_int,
+    "non_negative_int": non_negative_int,
+    "non_negative_float": non_negative_float,
+    "positive_float": positive_float,
+    "fraction": fraction,
+}
 
 
 class _Parser(argparse.ArgumentParser):
+    """The parser of every ``semloc`` (sub)command: errors are one line, and the argument
+    types of :data:`ARGUMENT_TYPES` can be named (``type="positive_int"``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        for name, kind in ARGUMENT_TYPES.items():
+            self.register("type", name, kind)
+
     def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage too)
         raise SemlocInputError(f"{self.prog}: {message}")
 
@@ -120,8 +164,18 @@ def _cmd_extract(args: argparse.Namespace) -> None:
 
 
 def _cmd_pca(args: argparse.Namespace) -> None:
+    from semloc.tasks.place_recognition import PlaceRecognitionModule
     from semloc.training.projection import add_pca
 
+    require_file(args.ckpt, "checkpoint")
+    # before add_pca embeds the training images: a PCA has at most as many dimensions as
+    # its input (add_pca loads the checkpoint again; a second read of one file is cheap)
+    module = PlaceRecognitionModule.load_from_checkpoint(args.ckpt, map_location="cpu")
+    netvlad_dim = module.net.netvlad.output_dim
+    if args.dim > netvlad_dim:
+        raise SemlocInputError(
+            f"--dim {args.dim}: above the {netvlad_dim}-d NetVLAD descriptors of {args.ckpt}"
+        )
     print(add_pca(args.ckpt, args.out, args.dim, whiten=not args.no_whiten, data=args.data))
 
 
@@ -177,19 +231,19 @@ def _add_segment_commands(sub) -> None:
     p.add_argument("--data", required=True, help="dataset folder (any reader)")
     p.add_argument("--out", required=True)
     p.add_argument("--traversal", nargs="+", default=None, help="only these traversals")
-    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--batch-size", type=positive_int, default=8)
     p.set_defaults(func=_cmd_segment_predict)
     p = ssub.add_parser("select", help="best pseudo-labelled images per traversal (Retrained-1)")
     p.add_argument("--predicted", required=True, help="output folder of `segment predict`")
     p.add_argument("--out", required=True)
-    p.add_argument("--per-traversal", type=int, default=150)
+    p.add_argument("--per-traversal", type=positive_int, default=150)
     p.add_argument("--traversal", nargs="+", default=None, help="only these traversals")
     p.set_defaults(func=_cmd_segment_select)
     p = ssub.add_parser("adjust-horizon", help="move labelled source images to a target horizon")
     p.add_argument("--source", required=True, help="labelled source dataset (e.g. CamVid)")
     p.add_argument("--out", required=True)
     target = p.add_mutually_exclusive_group(required=True)
-    target.add_argument("--target-horizon", type=float, help="horizon row / image height")
+    target.add_argument("--target-horizon", type=fraction, help="horizon row / image height")
     target.add_argument("--target", help="labelled dataset whose horizon is estimated")
     p.add_argument("--mode", choices=["pad", "crop"], default="pad")
     p.set_defaults(func=_cmd_segment_adjust_horizon)
@@ -202,9 +256,10 @@ def _add_segment_commands(sub) -> None:
 
 def _cmd_index_build(args: argparse.Namespace) -> None:
     from semloc.descriptors.store import DescriptorStore
-    from semloc.retrieval.index import build_index
+    from semloc.io import guard_output
+    from semloc.retrieval.index import INDEX_FOLDER, SIDECAR_FILE, build_index
 
-    out = Path(args.out)
+    out = guard_output(args.out, SIDECAR_FILE, INDEX_FOLDER)  # before the build (save checks too)
     ensure_writable_dir(out.parent)
     index = build_index(DescriptorStore.open(args.store), kind=args.kind, pca_dim=args.pca_dim)
     index.save(out)
@@ -213,9 +268,10 @@ def _cmd_index_build(args: argparse.Namespace) -> None:
 
 def _cmd_index_search(args: argparse.Namespace) -> None:
     from semloc.descriptors.store import DescriptorStore
-    from semloc.io import write_json_atomic
+    from semloc.io import guard_output_file, write_json_atomic
     from semloc.retrieval.index import DescriptorIndex
 
+    guard_output_file(args.out, (".json",), "the results file")
     index = DescriptorIndex.load(args.index)
     queries = DescriptorStore.open(args.queries)
     found = index.search_store(queries, k=args.k)
@@ -240,12 +296,12 @@ def _add_index_commands(sub) -> None:
     p.add_argument("--store", required=True, help="database store (.npy + .json)")
     p.add_argument("--out", required=True, help="index folder")
     p.add_argument("--kind", choices=["flat", "hnsw", "ivfpq"], default="flat")
-    p.add_argument("--pca-dim", type=int, default=None)
+    p.add_argument("--pca-dim", type=positive_int, default=None)
     p.set_defaults(func=_cmd_index_build)
     p = isub.add_parser("search", help="search a query store; writes k x m matrices as JSON")
     p.add_argument("--index", required=True, help="index folder")
     p.add_argument("--queries", required=True, help="query store of the same model")
-    p.add_argument("--k", type=int, default=10)
+    p.add_argument("--k", type=positive_int, default=10)
     p.add_argument("--out", required=True, help="JSON file of the results")
     p.set_defaults(func=_cmd_index_search)
 
@@ -277,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = dsub.add_parser("synthtown", help="generate the SynthTown procedural dataset")
     p.add_argument("--preset", choices=sorted(PRESETS), default="small")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--size", type=_size, default=None, help="image size WxH (default: preset)")
     p.set_defaults(func=_cmd_data_synthtown)
     p = dsub.add_parser("info", help="counts per traversal / role / split of a dataset")
@@ -287,7 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_data_info)
     p = dsub.add_parser("split", help="(re)assign geographic train/val/test splits in place")
     p.add_argument("path", help="folder with manifest.csv")
-    p.add_argument("--gap", type=float, default=25.0, help="guard gap in metres (>= TNS)")
+    p.add_argument(
+        "--gap", type=non_negative_float, default=25.0, help="guard gap in metres (>= TNS)"
+    )
     p.add_argument("--variant", type=int, default=0)
     p.set_defaults(func=_cmd_data_split)
 
@@ -305,12 +363,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--traversal", default=None)
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--role", choices=["database", "query"], default=None)
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--batch-size", type=positive_int, default=32)
     p.set_defaults(func=_cmd_extract)
 
     p = sub.add_parser("pca", help="add a PCA(+whitening) projection to a NetVLAD checkpoint")
     p.add_argument("--ckpt", required=True, help="trained PlaceRecognitionModule checkpoint")
-    p.add_argument("--dim", type=int, required=True, help="output dimension (thesis: 16384)")
+    p.add_argument(
+        "--dim", type=positive_int, required=True, help="output dimension (thesis: 16384)"
+    )
     p.add_argument("--out", required=True, help="new checkpoint with the projection")
     p.add_argument("--no-whiten", action="store_true", help="plain PCA, no whitening")
     p.add_argument("--data", default=None, help="dataset (default: the one trained on)")
@@ -334,7 +394,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``semloc`` console script; returns the exit code."""
+    """Entry point of the ``semloc`` console script; returns the exit code.
+
+    A fit (``semloc fit``, a pipeline's training stage) stopped by SIGTERM or SIGINT saves
+    ``last.ckpt`` and ends with one line and exit code 143 / 130; SIGINT elsewhere
+    exits 130 too."""
     words = list(sys.argv[1:] if argv is None else argv)
     try:
         if words and words[0] in LIGHTNING_COMMANDS:
@@ -345,6 +409,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SemlocInputError as exc:
         print(f"semloc: error: {exc}", file=sys.stderr)
         return USER_ERROR
+    except Interrupted as exc:
+        print(f"semloc: {exc}", file=sys.stderr)
+        return exc.exit_code
     except KeyboardInterrupt:
         print("semloc: interrupted", file=sys.stderr)
         return 130

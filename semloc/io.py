@@ -7,6 +7,9 @@ job leaves either the old file or the new one, never a truncated one.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import itertools
 import json
 import os
 import shutil
@@ -79,14 +82,63 @@ def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
 
 
 def _replace_dir(new: Path, target: Path) -> None:
-    """Rename ``new`` onto ``target``, moving an existing ``target`` aside first."""
-    old = None
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        os.replace(target, old / target.name)
-    os.replace(new, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    """Rename ``new`` onto ``target``, moving an existing ``target`` aside first.
+
+    Writers of the same ``target`` at the same time (threads, processes) may rename their
+    folder onto it between these two renames, or move it aside first: then whatever is
+    there now is moved aside too and the rename retried, so the last writer wins, none
+    fails, and every folder moved aside is deleted."""
+    aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
+    try:
+        for attempt in itertools.count():
+            with contextlib.suppress(FileNotFoundError):  # absent, or another writer's aside
+                os.replace(target, aside / str(attempt))
+            try:
+                os.replace(new, target)
+                return
+            except OSError as exc:  # another writer's folder arrived in between
+                if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise
+    finally:
+        shutil.rmtree(aside, ignore_errors=True)
+
+
+def guard_output(path: str | os.PathLike, marker: str, what: str) -> Path:
+    """``path``, if a folder output may replace what is there: nothing, an empty folder, or
+    a folder holding ``marker``, the sidecar that semloc writes into every such output
+    (an index folder's ``index.json``), so semloc wrote it. Anything else (a file, a
+    dataset, any other folder) is a one-line error naming ``path``: a command never
+    deletes what it did not write. ``what`` names the output (``an index folder``).
+
+    The folder is read with one listing, so that a concurrent writer replacing it between
+    two looks cannot make a semloc output look foreign."""
+    target = Path(path)
+    try:
+        names: list[str] | None = os.listdir(target)
+    except FileNotFoundError:
+        return target
+    except NotADirectoryError:
+        names = None
+    if names is not None and (not names or marker in names):
+        return target
+    raise SemlocInputError(
+        f"{target}: exists and is not {what} (no {marker}); choose a new or empty folder"
+    )
+
+
+def guard_output_file(path: str | os.PathLike, suffixes: Iterable[str], what: str) -> Path:
+    """``path``, if a file output (``what``, e.g. ``a results JSON file``) may be written
+    there: its suffix is one of ``suffixes`` and it is not a folder (an existing file of
+    that kind is replaced). Else a one-line error naming ``path``."""
+    target = Path(path)
+    if target.is_dir():
+        raise SemlocInputError(f"{target}: is a folder; {what} must be a file path")
+    allowed = tuple(suffixes)
+    if target.suffix.lower() not in allowed:
+        raise SemlocInputError(
+            f"{target}: {what} must end in {' or '.join(allowed)}, got {target.suffix or 'none'}"
+        )
+    return target
 
 
 def write_bytes_atomic(target: str | os.PathLike, data: bytes) -> None:

@@ -102,8 +102,9 @@ def test_lightning_cli_resolves_the_shared_trainer_block(config, capsys, monkeyp
     assert logger["class_path"] == "lightning.pytorch.loggers.TensorBoardLogger"
     assert logger["init_args"]["name"] == name
     assert trainer["default_root_dir"] == f"{logger['init_args']['save_dir']}/{name}"
-    if _kind(config) == "retrieval":
-        assert trainer["callbacks"][0]["init_args"]["radius_m"] == 25.0
+    if _kind(config) == "retrieval":  # the thesis: checkpoint radius = negative threshold
+        expected = 70.0 if config.startswith("netvlad/malaga") else 25.0
+        assert trainer["callbacks"][0]["init_args"]["radius_m"] == expected
     if "last" in [c.get("init_args", {}).get("filename") for c in trainer["callbacks"]]:
         assert trainer["callbacks"][-3]["init_args"]["enable_version_counter"] is False
 

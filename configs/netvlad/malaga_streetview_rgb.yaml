@@ -1,7 +1,7 @@
 # LD-VL (NetVLAD on RGB), thesis settings (Sections 3.4, 4.3-4.4): AlexNet cropped at conv5 (16K-d), K=64,
 # trainable from conv2, SGD lr 1e-4 / momentum 0.9 / weight decay 1e-3, margin 0.1,
 # 15 epochs, 4 tuples per batch (query, nearest-GPS positive, 10 hard negatives),
-# TNS 70.0 m, cache recomputed every 1000 queries; best epoch by Recall@5.
+# TNS 70.0 m, cache recomputed every 1000 queries; best epoch by Recall@5 within 70 m.
 # Needs the dataset (root) and torchvision's AlexNet ImageNet file
 # ($TORCH_HOME/hub/checkpoints/alexnet-owt-7be5be79.pth); a GPU is advisable.
 base: ../trainer/retrieval.yaml   # Recall@N validation, best epoch by val/recall@5, last.ckpt
@@ -9,6 +9,23 @@ trainer:
   max_epochs: 15
   log_every_n_steps: 50
   default_root_dir: runs/netvlad/malaga_streetview_rgb
+  # the base's callbacks restated (a list replaces the base's whole list): the thesis chose
+  # the best epoch with the evaluation radius at the negative threshold, 70 m on Malaga
+  callbacks:
+    - class_path: semloc.callbacks.RetrievalValidation
+      init_args:
+        radius_m: 70.0
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # best epoch by recall@5
+      init_args:
+        monitor: val/recall@5
+        mode: max
+        filename: best-{epoch:02d}
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # last.ckpt every epoch, to resume
+      init_args:
+        filename: last
+        enable_version_counter: false
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+    - class_path: semloc.callbacks.EpochTimer
   logger:
     init_args:
       save_dir: runs/netvlad

@@ -13,6 +13,13 @@ segmentation:
   image_size: [240, 320]
   teacher: {config: ../segmentation/camvid.yaml}
   retrain: {config: ../segmentation/robotcar_seasons_retrain2.yaml}   # same recipe, thesis sizes
+# The thesis segmented Malaga with the RobotCar Retrained-2 model, without retraining. To do
+# the same, replace the segmentation section above with the checkpoint (relative to this
+# file; the `ckpt` of <out>/retrain/stage.json of a robotcar_seasons.yaml run). There is then
+# no teacher or retrain stage, and no image is picked out of the localization table:
+# segmentation:
+#   reuse: ../../runs/pipeline/robotcar_seasons/retrain/tb/version_0/checkpoints/best-epoch=NN.ckpt
+#   image_size: [240, 320]
 netvlad:
   ld: {config: ../netvlad/malaga_streetview_rgb.yaml}
   sd: {config: ../netvlad/malaga_streetview_seg.yaml}

@@ -7,12 +7,17 @@
 data:
   path: ../../data/RobotCar-Seasons
   format: robotcar-seasons
-  query_traversals: [overcast-winter]
+  query_traversals: [overcast-winter]   # the evaluated queries (the localization table)
   resplit: true               # along-track thirds with a 25 m guard gap (Section 3.4)
   split_gap_m: 25.0
+  # thesis_counts: robotcar-seasons  # (detected from format) the thesis's overcast-winter
+  #                                  # query counts per split beside semloc's (split stage)
 segmentation:
   source_path: ../../data/CamVid      # labelled source (SegNet layout)
   horizon_adjusted_source: true       # Retrained-2: pseudo labels + CamVid at RobotCar's horizon
+  # Section 3.2: the daytime traversals are pseudo-labelled (not the night ones); each
+  # loses its picks from its own queries, so overcast-winter keeps all its other queries
+  query_traversals: [dawn, dusk, overcast-summer, overcast-winter, rain, snow, sun]
   per_traversal: 150
   image_size: [240, 320]
   teacher: {config: ../segmentation/camvid.yaml}

@@ -1,7 +1,15 @@
-"""Reading images and label maps with errors that name the file."""
+"""Reading images and label maps with errors that name the file.
+
+One image-size policy: an image above :data:`MAX_PIXELS` is refused from its header,
+before any pixel is decoded (a small PNG can claim 20000 x 20000 pixels, 1.2 GB as RGB).
+PIL's own guard (``DecompressionBombWarning`` above ~89 Mpx, ``DecompressionBombError``
+above twice that) fires inside ``Image.open``, before this check can run: it is caught
+and reported as the same one-line error.
+"""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path, PurePosixPath
 
 import numpy as np
@@ -9,14 +17,32 @@ from PIL import Image, UnidentifiedImageError
 
 from semloc.errors import SemlocInputError
 
+MAX_PIXELS = 64_000_000
+"""Largest image (width x height) read: far above a camera frame, while decoding one stays
+bounded (192 MB as RGB)."""
+
+
+def _too_large(path: Path, size: tuple[int, int] | None = None) -> SemlocInputError:
+    claimed = f" of {size[0]} x {size[1]} pixels" if size else ""
+    return SemlocInputError(
+        f"{path}: image{claimed} is above the {MAX_PIXELS // 10**6} Mpx limit; not decoded"
+    )
+
 
 def _open(path: str | Path) -> Image.Image:
     path = Path(path)
     if not path.is_file():
         raise SemlocInputError(f"{path}: image file not found")
     try:
-        img = Image.open(path)
-        img.load()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            img = Image.open(path)  # lazy: reads the header only
+            if img.width * img.height > MAX_PIXELS:
+                img.close()
+                raise _too_large(path, img.size)
+            img.load()
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning):
+        raise _too_large(path) from None
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise SemlocInputError(f"{path}: corrupt or unreadable image ({exc})") from None
     return img

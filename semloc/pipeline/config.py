@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import copy
 import hashlib
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,15 @@ from semloc.training.lightning_cli import config_files
 # section -> field -> (type(s), default); a default of REQUIRED must be given.
 REQUIRED = object()
 SELECTIONS = ("thesis", "class_balanced")
+# The thesis's published query counts per split (Section 4.2), of the traversal it evaluated:
+# data.thesis_counts (or data.format) -> (traversal, {split: queries})
+THESIS_QUERY_COUNTS: dict[str, tuple[str, dict[str, int]]] = {
+    "robotcar-seasons": ("overcast-winter", {"train": 145, "val": 113, "test": 130}),
+    "malaga-streetview": ("malaga-streetview", {"train": 249, "val": 78, "test": 111}),
+}
+# the segmentation fields that apply to a reused segmenter (segmentation.reuse)
+REUSE_FIELDS = ("reuse", "image_size")
+RETRIEVAL_VALIDATION = "RetrievalValidation"  # the callback that scores val/recall@N
 # config: one fit config or a list of them, merged in order (repeated `semloc fit --config`)
 _TRAINING = {"config": ((str, list), REQUIRED), "overrides": (dict, {})}
 SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
@@ -34,12 +44,14 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "seed": (int, 0),
         "path": (str, None),  # ... or an existing dataset folder read by `format`
         "format": (str, None),
-        "query_traversals": (list, None),
+        "query_traversals": (list, None),  # the evaluated queries (all when None)
         "resplit": (bool, False),
         "split_gap_m": ((int, float), 25.0),
         "split_variant": (int, 0),
+        "thesis_counts": (str, None),  # a THESIS_QUERY_COUNTS key (default: from format)
     },
     "segmentation": {
+        "reuse": (str, None),  # an existing SegmentationModule checkpoint: nothing trained
         "source": (str, None),  # labelled source set, relative to the data folder ...
         "source_path": (str, None),  # ... or a folder relative to the config (e.g. CamVid)
         "horizon_adjusted_source": (bool, False),  # Retrained-2: + the source, horizon moved
@@ -51,8 +63,8 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "rounds": (int, 1),  # class_balanced: the student re-labels and a new one trains
         "init_from_teacher": (bool, False),  # a student starts from the model that labelled
         "image_size": (list, None),
-        "teacher": (dict, REQUIRED),
-        "retrain": (dict, REQUIRED),
+        "teacher": (dict, None),  # required unless reuse
+        "retrain": (dict, None),
     },
     "netvlad": {"ld": (dict, REQUIRED), "sd": (dict, REQUIRED)},
     "fusion": _TRAINING,
@@ -108,12 +120,15 @@ def _check_section(name: str, given: Any, schema: Mapping[str, tuple[Any, Any]])
     return out
 
 
-def _training(name: str, given: Any, folder: Path) -> dict:
+def _training(name: str, given: Any, folder: Path, radius_m: float) -> dict:
     """A ``{config, overrides}`` training section with its fit config(s) resolved to files.
 
     ``config`` stays a string when given one (a list when given a list), now an absolute
     path. ``config_sha256`` covers every file the fit reads, the ``base`` files of
-    ``configs/trainer/`` included, so that an edit of any of them reruns the stage."""
+    ``configs/trainer/`` included, so that an edit of any of them reruns the stage.
+    ``overrides`` gains the fit's callbacks with RetrievalValidation at ``radius_m``
+    where the fit would otherwise pick its best epoch at another radius
+    (:func:`_radius_callbacks`)."""
     section = _check_section(name, given, _TRAINING)
     given_config = section["config"]
     names = [given_config] if isinstance(given_config, str) else given_config
@@ -130,11 +145,57 @@ def _training(name: str, given: Any, folder: Path) -> dict:
     except SemlocInputError as exc:
         raise SemlocInputError(f"{name}.config: {exc}") from None
     resolved = str(paths[0]) if isinstance(given_config, str) else [str(p) for p in paths]
-    return {
-        "config": resolved,
-        "config_sha256": _files_digest(files),
-        "overrides": section["overrides"],
-    }
+    overrides = section["overrides"]
+    callbacks = _radius_callbacks(_fit_callbacks(files, set(paths), overrides), radius_m)
+    if callbacks is not None:
+        overrides = deep_merge(overrides, {"trainer": {"callbacks": callbacks}})
+    return {"config": resolved, "config_sha256": _files_digest(files), "overrides": overrides}
+
+
+def _trainer_callbacks(content: Any) -> Any:
+    """The ``trainer.callbacks`` of a config's content, None where it names none."""
+    trainer = content.get("trainer") if isinstance(content, Mapping) else None
+    return trainer.get("callbacks") if isinstance(trainer, Mapping) else None
+
+
+def _fit_callbacks(
+    files: list[Path], named: set[Path], overrides: Mapping
+) -> tuple[list | None, bool]:
+    """The callbacks list the fit ends with, as LightningCLI merges its configs (a later
+    list replaces an earlier one, the section's ``overrides`` come last), and whether the
+    section itself set it (a file it names, or its overrides) rather than a shared base."""
+    callbacks, own = None, False
+    for file in files:
+        listed = _trainer_callbacks(yaml.safe_load(file.read_text()))
+        if listed is not None:
+            callbacks, own = listed, file.resolve() in named
+    if _trainer_callbacks(overrides) is not None:
+        callbacks, own = _trainer_callbacks(overrides), True
+    return (callbacks if isinstance(callbacks, list) else None), own
+
+
+def _radius_callbacks(fit: tuple[list | None, bool], radius_m: float) -> list | None:
+    """The fit's callbacks with every RetrievalValidation at ``radius_m`` (the pipeline's
+    ``evaluation.radius_m``), so that a fit keeps its best epoch by recall at the radius
+    it is evaluated at (thesis Sections 4.3-4.4: at the negative threshold, 70 m, on Malaga).
+    None where nothing changes: no RetrievalValidation, a radius already ``radius_m``, or
+    a radius that the section's own fit config (or overrides) sets."""
+    callbacks, own = fit
+    validations = [
+        i
+        for i, callback in enumerate(callbacks or [])
+        if isinstance(callback, Mapping)
+        and str(callback.get("class_path", "")).endswith(RETRIEVAL_VALIDATION)
+    ]
+    if callbacks is None or not validations:
+        return None
+    radii = [(callbacks[i].get("init_args") or {}).get("radius_m") for i in validations]
+    if (own and any(r is not None for r in radii)) or all(r == radius_m for r in radii):
+        return None
+    out = list(callbacks)
+    for i in validations:
+        out[i] = deep_merge(callbacks[i], {"init_args": {"radius_m": float(radius_m)}})
+    return out
 
 
 def _files_digest(files: list[Path]) -> str:
@@ -195,6 +256,51 @@ def _check_self_training(seg: Mapping) -> None:
         )
 
 
+def _thesis_counts(data: Mapping) -> str | None:
+    """The THESIS_QUERY_COUNTS entry the split stage compares with (thesis Section 4.2):
+    ``data.thesis_counts``, else the one of ``data.format``, else none."""
+    given = data["thesis_counts"]
+    if given is None:
+        detected = (data["format"] or "").strip().lower().replace("_", "-")
+        return detected if detected in THESIS_QUERY_COUNTS else None
+    if given not in THESIS_QUERY_COUNTS:
+        raise SemlocInputError(
+            f"data.thesis_counts: one of {', '.join(THESIS_QUERY_COUNTS)}, got {given!r}"
+        )
+    return given
+
+
+def _check_segmentation(given: Mapping, seg: dict, folder: Path, radius_m: float) -> None:
+    """The segmenter: trained by the run (teacher on the labelled source, pseudo labels,
+    Retrained-1/-2; thesis Section 3.2), or with ``reuse`` an existing SegmentationModule
+    checkpoint that segments every image untrained, as the thesis segmented Malaga with
+    the RobotCar Retrained-2 model (Chapter 4, Malaga). A reused segmenter takes only
+    REUSE_FIELDS: any training field given with it is refused, since none would be used."""
+    if seg["reuse"] is not None:
+        unused = [k for k in given if k not in REUSE_FIELDS and given[k] is not None]
+        if unused:
+            raise SemlocInputError(
+                f"segmentation.{unused[0]}: not used with segmentation.reuse (nothing is "
+                "trained); remove it"
+            )
+        checkpoint = (folder / seg["reuse"]).resolve()
+        if not checkpoint.is_file():
+            raise SemlocInputError(
+                f"segmentation.reuse: {checkpoint} not found (a SegmentationModule checkpoint)"
+            )
+        seg["reuse"], seg["reuse_sha256"] = str(checkpoint), _files_digest([checkpoint])
+        return
+    if (seg["source"] is None) == (seg["source_path"] is None):
+        raise SemlocInputError("segmentation: give exactly one of source or source_path")
+    if seg["source_path"] is not None:
+        seg["source_path"] = str((folder / seg["source_path"]).resolve())
+    _check_self_training(seg)
+    for part in ("teacher", "retrain"):
+        if seg[part] is None:
+            raise SemlocInputError(f"segmentation.{part}: required field missing")
+        seg[part] = _training(f"segmentation.{part}", seg[part], folder, radius_m)
+
+
 def _seeds(given: Any) -> list[int]:
     """``seeds``: the training seeds, a non-empty list of distinct integers >= 0. Each
     seed trains every learnt stage once (``seed_everything``); a run of several reports
@@ -211,6 +317,32 @@ def _seeds(given: Any) -> list[int]:
     return list(given)
 
 
+_AT_LEAST_1 = (lambda v: v >= 1, "an integer >= 1")
+_FINITE_POSITIVE = (lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+_FINITE_NON_NEGATIVE = (lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
+RANGES: dict[tuple[str, str], tuple[Callable[[Any], bool], str]] = {
+    ("evaluation", "k"): _AT_LEAST_1,
+    ("evaluation", "batch_size"): _AT_LEAST_1,
+    ("evaluation", "gallery_rows"): (lambda v: v >= 0, "an integer >= 0"),
+    ("evaluation", "radius_m"): _FINITE_POSITIVE,
+    ("data", "split_gap_m"): _FINITE_NON_NEGATIVE,
+    ("segmentation", "per_traversal"): _AT_LEAST_1,
+    ("keypoint", "max_keypoints"): _AT_LEAST_1,
+    ("keypoint", "ratio"): (lambda v: 0 < v <= 1, "a ratio in (0, 1]"),  # NaN fails too
+}
+"""(section, field) -> (test, what it expects): the numeric fields whose value must lie
+in a range, checked (after their types) before the first stage, so that no stage
+allocates, searches or splits with a value it cannot use."""
+
+
+def _check_ranges(cfg: Mapping[str, Mapping[str, Any]]) -> None:
+    """Refuse the first field of :data:`RANGES` out of its range, by its dotted name."""
+    for (section, field), (ok, expected) in RANGES.items():
+        value = cfg[section][field]
+        if not ok(value):
+            raise SemlocInputError(f"{section}.{field}: expected {expected}, got {value!r}")
+
+
 def validate(raw: Mapping, folder: Path) -> dict:
     """The complete, checked config of a raw mapping whose relative paths start at ``folder``."""
     unknown = sorted(set(raw) - set(SCHEMA) - {"seeds"})
@@ -220,22 +352,18 @@ def validate(raw: Mapping, folder: Path) -> dict:
         name: _check_section(name, raw.get(name, {}), schema) for name, schema in SCHEMA.items()
     }
     cfg["seeds"] = _seeds(raw.get("seeds", [0]))
+    _check_ranges(cfg)
     data = cfg["data"]
     if (data["synthtown"] is None) == (data["path"] is None):
         raise SemlocInputError("data: give exactly one of data.synthtown (a preset) or data.path")
     if data["path"] is not None:
         data["path"] = str((folder / data["path"]).resolve())
-    seg = cfg["segmentation"]
-    if (seg["source"] is None) == (seg["source_path"] is None):
-        raise SemlocInputError("segmentation: give exactly one of source or source_path")
-    if seg["source_path"] is not None:
-        seg["source_path"] = str((folder / seg["source_path"]).resolve())
-    _check_self_training(seg)
-    for part in ("teacher", "retrain"):
-        seg[part] = _training(f"segmentation.{part}", seg[part], folder)
+    data["thesis_counts"] = _thesis_counts(data)
+    radius = cfg["evaluation"]["radius_m"]
+    _check_segmentation(raw.get("segmentation", {}), cfg["segmentation"], folder, radius)
     for part in ("ld", "sd"):
-        cfg["netvlad"][part] = _training(f"netvlad.{part}", cfg["netvlad"][part], folder)
-    cfg["fusion"] = _training("fusion", raw.get("fusion", {}), folder)
+        cfg["netvlad"][part] = _training(f"netvlad.{part}", cfg["netvlad"][part], folder, radius)
+    cfg["fusion"] = _training("fusion", raw.get("fusion", {}), folder, radius)
     if cfg["keypoint"]["method"] not in ("sift", "orb"):
         raise SemlocInputError(f"keypoint.method: sift or orb, got {cfg['keypoint']['method']!r}")
     cfg["hybrid"]["pairs"] = _hybrid_pairs(cfg["hybrid"]["pairs"])
@@ -246,6 +374,7 @@ def validate(raw: Mapping, folder: Path) -> dict:
 PATH_FIELDS = (
     (("data",), "path"),
     (("segmentation",), "source_path"),
+    (("segmentation",), "reuse"),
     (("segmentation", "teacher"), "config"),
     (("segmentation", "retrain"), "config"),
     (("netvlad", "ld"), "config"),

@@ -12,17 +12,19 @@ from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.pipeline import cache
 from semloc.pipeline.config import load_config
-from semloc.pipeline.stages import SHARED_STAGES, STAGE_NAMES, STAGES, Context, Stage
+from semloc.pipeline.stages import SHARED_STAGES, Context, Stage, stages_for
 from semloc.reporting.seeds_report import write_seeds_report
+from semloc.training.lightning_cli import Interrupted
 
 
-def _forced(force: Iterable[str]) -> set[str]:
-    names = set(force)
+def _forced(force: Iterable[str], stages: tuple[Stage, ...]) -> set[str]:
+    """The stages ``--force`` names (``all``: every one), each one this run runs."""
+    names, run = set(force), [stage.name for stage in stages]
     if "all" in names:
-        return set(STAGE_NAMES)
-    unknown = sorted(names - set(STAGE_NAMES))
+        return set(run)
+    unknown = sorted(names - set(run))
     if unknown:
-        raise SemlocInputError(f"--force {unknown[0]}: no such stage ({', '.join(STAGE_NAMES)})")
+        raise SemlocInputError(f"--force {unknown[0]}: no such stage ({', '.join(run)})")
     return names
 
 
@@ -35,14 +37,15 @@ def run_pipeline(
 ) -> dict[str, dict]:
     """Run (or continue) the pipeline of ``config`` in ``out``; returns each stage's record.
 
-    The config is validated completely before the first stage. A stage whose key (its
+    The config is validated completely before the first stage; the stages of the run
+    (:func:`~semloc.pipeline.stages.stages_for`) are printed first. A stage whose key (its
     settings and its inputs' records) matches its finished record is skipped;
     ``force`` names stages to rerun (``all`` for every one), and whatever reads from
     a rerun stage reruns too. An interrupted run continues in the same folders; a
     second run in the same folder at the same time is refused.
     """
     cfg = load_config(config, quick=quick)
-    forced = _forced(force)
+    forced = _forced(force, stages_for(cfg))
     out = Path(out)
     with cache.run_lock(out):
         return _run_stages(cfg, out, forced, {"config": str(config), "quick": quick}, progress)
@@ -56,8 +59,10 @@ def _run_stages(
     ``out/report.{md,json}`` gathers them as mean ± std with the gains' intervals."""
     write_json_atomic(out / "pipeline_config.json", {**invocation, **cfg})
     runner = _StageRunner(cfg, forced, progress)
+    names = ", ".join(stage.name for stage in runner.stages)
+    runner.console.print(f"stages: {names}", soft_wrap=True)
     shared: dict[str, dict] = {}
-    for stage in STAGES:
+    for stage in runner.stages:
         if stage.name in SHARED_STAGES:
             shared[stage.name] = runner.run(stage, out, out, None, shared)
     seeds = cfg["seeds"]
@@ -80,12 +85,13 @@ class _StageRunner:
 
     def __init__(self, cfg: dict, forced: set[str], progress: bool) -> None:
         self.cfg, self.forced, self.progress = cfg, forced, progress
+        self.stages = stages_for(cfg)
         self.console = Console(stderr=True)
 
     def run_seed(self, seed: int, root: Path, shared: dict[str, dict]) -> dict[str, dict]:
         """Every per-seed stage in ``root`` (its report too), reading the shared records."""
         records = dict(shared)
-        for stage in STAGES:
+        for stage in self.stages:
             if stage.name not in SHARED_STAGES:
                 records[stage.name] = self.run(stage, root, root, seed, records)
         return {name: r for name, r in records.items() if name not in shared}
@@ -110,7 +116,11 @@ class _StageRunner:
         inputs = {n: records[n]["outputs"] for n in stage.inputs}
         ctx = Context(self.cfg, report_dir, folder, inputs, self.progress, seed=seed or 0)
         started = time.perf_counter()
-        outputs = stage.run(ctx)
+        try:
+            outputs = stage.run(ctx)
+        except (Interrupted, KeyboardInterrupt):  # no record: a rerun resumes the stage
+            self.console.print(f"stage {stage.name}: interrupted, not recorded; rerun to resume")
+            raise
         record = cache.finish(folder, key, outputs, time.perf_counter() - started, seed=seed)
         self.console.print(f"stage {stage.name}: done in {record['seconds']:.1f} s")
         return {**record, "skipped": False}

@@ -1,12 +1,16 @@
 """The pipeline's stages, in order; each reads the outputs of earlier ones and returns its own.
 
-data → split → teacher (segmentation pretrained on the labelled source) →
-pseudo_labels (teacher masks of the query traversals, best ones selected and removed
-from the localization table, Section 3.2; optionally joined by the horizon-adjusted
-source set) → retrain (DeepLabV3+ Retrained-1, or Retrained-2) → masks
+data → split (every traversal, split along the route) → teacher (segmentation
+pretrained on the labelled source) → pseudo_labels (teacher masks of the traversals of
+``segmentation.query_traversals``, best ones selected and removed from their own
+traversals' queries, Section 3.2; optionally joined by the horizon-adjusted source set;
+the localization table: what is left, restricted to the queries of
+``data.query_traversals``) → retrain (DeepLabV3+ Retrained-1, or Retrained-2) → masks
 (retrained masks of every image) → ld_netvlad, sd_netvlad (Section 3.4) → stores
 (descriptors of every image) → fusion (Hybrid-VL_FL, Section 3.5.2) → search (every
 method's top lists on val and test; W of each Eq. 3.6 hybrid chosen on val) → report.
+With ``segmentation.reuse`` there is no teacher and no retrain, pseudo_labels picks
+nothing and masks segments with the reused checkpoint (:func:`stages_for`).
 
 A stage holds no method logic: it calls the library function or the ``semloc fit``
 config that does the work (docs/architecture.md). ``data`` and ``split`` are shared by
@@ -20,8 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.table import Table
+
 from semloc.data.table import GeoImageTable
+from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
+from semloc.pipeline.config import THESIS_QUERY_COUNTS
 from semloc.pipeline.training import fit
 
 Outputs = dict[str, Any]
@@ -46,7 +55,8 @@ class Context:
         return str(fit(section, folder or self.folder, seeded))
 
     def localization(self) -> str:
-        """The table that every localization stage reads (picks of the pseudo-labels removed)."""
+        """The table that every localization stage reads (picks of the pseudo-labels removed,
+        queries of ``data.query_traversals`` only)."""
         return self.outputs["pseudo_labels"]["localization"]
 
 
@@ -75,21 +85,57 @@ def _data(ctx: Context) -> Outputs:
 
 
 def _split(ctx: Context) -> Outputs:
+    """Every traversal, split: the pseudo labels may come from other traversals than the
+    evaluated ones (thesis Section 3.2), so ``data.query_traversals`` only restricts the
+    localization table (:func:`_localization_table`). Both traversal lists are checked
+    here, before any training."""
     from semloc.data.readers import read_dataset
     from semloc.data.splits import assign_geographic_splits, split_summary
 
     data, source = ctx.cfg["data"], ctx.outputs["data"]
     table = read_dataset(source["root"], format=source["format"])
-    if data["query_traversals"]:
-        table = table.restrict_queries(data["query_traversals"])
+    _traversals("data.query_traversals", data["query_traversals"], table)
+    _query_traversals(ctx, table)
     if data["resplit"] or table.needs_split:
         table = assign_geographic_splits(
             table, gap_m=data["split_gap_m"], variant=data["split_variant"]
         )
     table = table.with_absolute_paths(ctx.folder)
     table.save(ctx.folder / "manifest.csv")
-    write_json_atomic(ctx.folder / "split_summary.json", split_summary(table))
+    summary: dict[str, Any] = dict(split_summary(table))
+    if data["thesis_counts"] is not None:
+        summary["thesis_queries"] = _thesis_queries(table, data["thesis_counts"])
+    write_json_atomic(ctx.folder / "split_summary.json", summary)
+    _print_counts(summary)
     return {"table": str(ctx.folder)}
+
+
+def _thesis_queries(table: GeoImageTable, dataset: str) -> dict[str, Any]:
+    """The thesis's published query counts per split (Section 4.2) beside semloc's, of the
+    traversal the thesis evaluated; semloc's are counted before the pseudo_labels stage
+    removes its picks."""
+    traversal, published = THESIS_QUERY_COUNTS[dataset]
+    queries = (table.column("role") == "query") & (table.column("traversal") == traversal)
+    split = table.column("split")
+    semloc = {name: int((queries & (split == name)).sum()) for name in published}
+    return {"dataset": dataset, "traversal": traversal, "thesis": published, "semloc": semloc}
+
+
+def _print_counts(summary: dict[str, Any]) -> None:
+    """The split's counts, and the thesis's query counts beside semloc's, on stderr."""
+    console = Console(stderr=True)
+    counts = Table("split", "database", "query", title="split_summary.json")
+    for name, roles in summary.items():
+        if name != "thesis_queries":
+            counts.add_row(name, str(roles.get("database", 0)), str(roles.get("query", 0)))
+    console.print(counts)
+    if "thesis_queries" in summary:
+        thesis = summary["thesis_queries"]
+        title = f"{thesis['traversal']} queries: the thesis's ({thesis['dataset']}) and semloc's"
+        both = Table("split", "thesis", "semloc", title=title)
+        for name, n in thesis["thesis"].items():
+            both.add_row(name, str(n), str(thesis["semloc"][name]))
+        console.print(both)
 
 
 def _source_folder(ctx: Context) -> str:
@@ -103,9 +149,37 @@ def _teacher(ctx: Context) -> Outputs:
     return {"ckpt": ctx.fit(section, overrides)}
 
 
+def _traversals(field: str, chosen: list[str] | None, table: GeoImageTable) -> list[str]:
+    """``chosen`` (every query traversal of ``table`` when None), each a query traversal
+    of ``table``; else a one-line error naming the config ``field``."""
+    available = table.query_traversals()
+    unknown = sorted(set(chosen or ()) - set(available))
+    if unknown:
+        raise SemlocInputError(
+            f"{field}: {', '.join(unknown)} not among the query traversals of "
+            f"{table.source} ({', '.join(available)})"
+        )
+    return list(chosen or available)
+
+
 def _query_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
+    """The traversals to pseudo-label: ``segmentation.query_traversals``, default every
+    query traversal (the thesis took the daytime ones, Section 3.2)."""
     chosen = ctx.cfg["segmentation"]["query_traversals"]
-    return chosen or table.query_traversals()
+    return _traversals("segmentation.query_traversals", chosen, table)
+
+
+def _localization_table(ctx: Context, table: GeoImageTable) -> str:
+    """``table`` with the queries of ``data.query_traversals`` only (all when None), saved
+    in this stage's ``localization/``: the table every later stage reads. Restricted after
+    the pseudo-label picks are removed, each from its own traversal's queries, as the
+    thesis excluded them (Section 3.2)."""
+    chosen = ctx.cfg["data"]["query_traversals"]
+    if chosen:
+        table = table.restrict_queries(chosen)
+    folder = ctx.folder / "localization"
+    table.save(folder / "manifest.csv")
+    return str(folder)
 
 
 def _pseudo_labels(ctx: Context) -> Outputs:
@@ -128,8 +202,7 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         image_size=seg["image_size"],
         progress=ctx.progress,
     )
-    _select(ctx, predicted, selected, traversals)
-    localization = str(selected / "localization")
+    localization = _localization_table(ctx, _select(ctx, predicted, selected, traversals))
     if not seg["horizon_adjusted_source"]:
         return {"training": str(selected), "localization": localization}
     # Retrained-2: add the labelled source, its horizon moved to the level the teacher's
@@ -141,14 +214,15 @@ def _pseudo_labels(ctx: Context) -> Outputs:
     return {"training": str(ctx.folder / "retrain2"), "localization": localization}
 
 
-def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]) -> None:
+def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]) -> GeoImageTable:
     """Pseudo labels from the predicted masks: the thesis's confident images, or the
-    class-balanced confident pixels of the train/val images (``selection``)."""
+    class-balanced confident pixels of the train/val images (``selection``); returns the
+    table without the picked images."""
     from semloc.weak import select_class_balanced, select_pseudo_labels
 
     seg = ctx.cfg["segmentation"]
     if seg["selection"] == "class_balanced":
-        select_class_balanced(
+        _, rest = select_class_balanced(
             predicted,
             selected,
             keep_fraction=seg["keep_fraction"],
@@ -156,13 +230,14 @@ def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]
             seed=ctx.seed,
         )
     else:
-        select_pseudo_labels(
+        _, rest = select_pseudo_labels(
             predicted,
             selected,
             per_traversal=seg["per_traversal"],
             traversals=traversals,
             seed=ctx.seed,
         )
+    return rest
 
 
 def _on_table(root: str, **extra: Any) -> dict[str, Any]:
@@ -207,12 +282,20 @@ def _retrain(ctx: Context) -> Outputs:
     return {"ckpt": labeller}
 
 
+def _all_rows(ctx: Context) -> Outputs:
+    """``pseudo_labels`` with a reused segmenter: nothing is labelled or picked, so the
+    localization table keeps every row of the split (queries of ``data.query_traversals``)."""
+    table = GeoImageTable.load(ctx.outputs["split"]["table"])
+    return {"localization": _localization_table(ctx, table)}
+
+
 def _masks(ctx: Context) -> Outputs:
+    """Masks of every localization image by the retrained segmenter, or the reused one."""
     from semloc.weak import predict_masks
 
     predicted = ctx.folder / "predicted"
     predict_masks(
-        ctx.outputs["retrain"]["ckpt"],
+        ctx.cfg["segmentation"]["reuse"] or ctx.outputs["retrain"]["ckpt"],
         ctx.localization(),
         predicted,
         image_size=ctx.cfg["segmentation"]["image_size"],
@@ -331,7 +414,15 @@ STAGES: tuple[Stage, ...] = (
     Stage("data", (), _section("data"), _data),
     Stage("split", ("data",), _section("data"), _split),
     Stage("teacher", ("data",), _segmentation_settings("teacher"), _teacher),
-    Stage("pseudo_labels", ("split", "teacher"), _section("segmentation"), _pseudo_labels),
+    Stage(
+        "pseudo_labels",
+        ("split", "teacher"),
+        lambda cfg: {
+            "segmentation": cfg["segmentation"],
+            "query_traversals": cfg["data"]["query_traversals"],
+        },
+        _pseudo_labels,
+    ),
     Stage(
         "retrain",
         ("split", "teacher", "pseudo_labels"),
@@ -358,3 +449,29 @@ STAGES: tuple[Stage, ...] = (
 )
 STAGE_NAMES = tuple(stage.name for stage in STAGES)
 SHARED_STAGES = ("data", "split")  # the dataset and its split: the same for every seed
+# with segmentation.reuse: no segmenter trained, these two stages in their place
+REUSED_SEGMENTER = {
+    "pseudo_labels": Stage(
+        "pseudo_labels", ("split",), _section("data", "query_traversals"), _all_rows
+    ),
+    "masks": Stage(
+        "masks",
+        ("pseudo_labels",),
+        lambda cfg: {k: cfg["segmentation"][k] for k in ("reuse", "reuse_sha256", "image_size")},
+        _masks,
+    ),
+}
+
+
+def stages_for(cfg: dict) -> tuple[Stage, ...]:
+    """The stages a run of ``cfg`` runs, in order: :data:`STAGES`, or with
+    ``segmentation.reuse`` (the thesis segmented Malaga with the RobotCar Retrained-2
+    model, without retraining) all but ``teacher`` and ``retrain``, with
+    ``pseudo_labels`` keeping every row and ``masks`` reading the reused checkpoint."""
+    if cfg["segmentation"]["reuse"] is None:
+        return STAGES
+    return tuple(
+        REUSED_SEGMENTER.get(stage.name, stage)
+        for stage in STAGES
+        if stage.name not in ("teacher", "retrain")
+    )

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike
 from semloc import __version__
 from semloc.descriptors.store import DescriptorStore
 from semloc.errors import SemlocInputError
-from semloc.io import atomic_dir, read_json_sidecar
+from semloc.io import atomic_dir, guard_output, read_json_sidecar
 from semloc.models.pca import PCAProjection, fit_pca
 from semloc.retrieval.search import SearchResult
 
@@ -64,6 +64,7 @@ _SEARCH_PARAMS = {"flat": (), "hnsw": ("efSearch",), "ivfpq": ("nprobe",)}  # qu
 STORE_KEYS = ("model_id", "model_hash", "modality", "traversal", "paths", "normalisation")
 """Store sidecar keys copied into the index sidecar (``None`` for a bare array)."""
 INDEX_FILE, SIDECAR_FILE, PCA_FILE = "index.faiss", "index.json", "pca.npz"
+INDEX_FOLDER = "an index folder"  # what an output guard calls it
 _CHUNK_BYTES = 64 << 20  # database rows copied from a memmap into faiss at once
 _SEARCH_ELEMENTS = 1 << 24  # query-batch x database distances held at once by a flat search
 _MAX_TRAIN_PER_CENTROID = 256  # faiss k-means subsamples to this many points per centroid
@@ -170,8 +171,10 @@ class DescriptorIndex:
     # ------------------------------------------------------------- save / load
     def save(self, folder: str | os.PathLike) -> None:
         """Write the index folder atomically (:func:`semloc.io.atomic_dir`): built in a
-        temporary sibling, then renamed; an existing folder is replaced."""
-        with atomic_dir(folder) as tmp:
+        temporary sibling, then renamed. An existing index folder (one with ``index.json``)
+        or an empty one is replaced, anything else refused (:func:`semloc.io.guard_output`);
+        several writers of one folder at once each succeed, the last one's index stays."""
+        with atomic_dir(guard_output(folder, SIDECAR_FILE, INDEX_FOLDER)) as tmp:
             faiss.write_index(self.index, str(tmp / INDEX_FILE))
             if self.pca is not None:
                 state = {name: t.numpy() for name, t in self.pca.state_dict().items()}

@@ -9,10 +9,16 @@ line, such a ``--config`` becomes one ``--config`` per base, then one with the c
 own content (``base`` removed), so that LightningCLI merges them exactly as it merges
 repeated ``--config`` arguments: later ones override earlier ones, a list (such as
 ``trainer.callbacks``) is replaced, not merged.
+
+Signals: during a fit, Lightning swallows SIGTERM (the fit stops and the command exits 0,
+as if it had finished) and turns SIGINT into exit code 1. Here every fit gets
+:class:`~semloc.callbacks.interrupt.InterruptCheckpoint`: either signal ends the batch,
+saves a resumable ``last.ckpt`` and raises :class:`Interrupted` (exit code 143 / 130).
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,6 +31,23 @@ from semloc.errors import SemlocInputError
 LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 BASE_KEY = "base"
 _CONFIG_OPTIONS = ("-c", "--config")
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGINT stopped the command; ``exit_code`` is 128 + the signal's number,
+    what a shell reports for a process the signal ended (143, 130).
+
+    A BaseException, as KeyboardInterrupt is: no ``except Exception`` on the way up
+    swallows it, every ``finally`` runs (temporary files removed, locks released), and
+    the pipeline records no stage that it stopped. ``saved`` is the checkpoint the
+    interrupted fit saved to resume from, if any."""
+
+    def __init__(self, signum: int, saved: Path | None = None) -> None:
+        self.signal = signal.Signals(signum)
+        self.exit_code = 128 + self.signal.value
+        self.saved = saved
+        resume = f" (saved {saved} to resume from)" if saved else ""
+        super().__init__(f"stopped by {self.signal.name}{resume}")
 
 
 class _QuotedDumper(yaml.SafeDumper):
@@ -131,16 +154,24 @@ def _as_string(content: dict) -> str:
 def run_lightning_cli(argv: Sequence[str] | None) -> None:
     """Run LightningCLI with any task (``model.class_path``) and the shared
     :class:`~semloc.data.datamodule.GeoDataModule`; ``argv`` None reads the command line.
-    Configs with a ``base`` are expanded first (:func:`expand_config_arguments`)."""
+    Configs with a ``base`` are expanded first (:func:`expand_config_arguments`).
+
+    Every trainer gets an :class:`~semloc.callbacks.interrupt.InterruptCheckpoint` (a
+    persistent callback, whatever the config's ``trainer.callbacks``): a SIGTERM or
+    SIGINT while a fit trains raises :class:`Interrupted` once the batch is done and
+    ``last.ckpt`` saved, never a normal return."""
     import lightning as L
     from lightning.pytorch.cli import LightningCLI
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+    from semloc.callbacks.interrupt import InterruptCheckpoint
     from semloc.data.datamodule import GeoDataModule
 
     command_line = sys.argv
     args = None if argv is None else expand_config_arguments(argv)
     if argv is None:  # LightningCLI then reads sys.argv (it warns when also given args)
         sys.argv = [command_line[0], *expand_config_arguments(command_line[1:])]
+    stopper = InterruptCheckpoint()
     try:
         LightningCLI(
             L.LightningModule,
@@ -148,7 +179,13 @@ def run_lightning_cli(argv: Sequence[str] | None) -> None:
             subclass_mode_model=True,
             auto_configure_optimizers=False,
             save_config_kwargs={"overwrite": True},
+            trainer_defaults={"callbacks": [stopper]},
             args=args,
         )
+    except SIGTERMException:  # a SystemExit without code: Lightning's stop, not an exit 0
+        raise stopper.interrupted() from None
     finally:
         sys.argv = command_line
+        stopper.restore_signals()
+    if stopper.signum is not None:  # came as the fit was ending: done, but stop as asked
+        raise stopper.interrupted()

@@ -12,6 +12,9 @@ import json
 from pathlib import Path
 
 from semloc.errors import SemlocInputError
+from semloc.io import guard_output_file
+
+VIZ_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")  # what matplotlib's Agg figure writes
 
 
 def _cmd_export(args: argparse.Namespace) -> None:
@@ -63,6 +66,8 @@ def _cmd_localize(args: argparse.Namespace) -> None:
     from semloc.zoo.localizer import Localizer
     from semloc.zoo.preprocess import image_arrays
 
+    if args.viz:
+        guard_output_file(args.viz, VIZ_SUFFIXES, "--viz (a figure)")
     localizer = Localizer.load(args.bundle)
     queries = [image_arrays(path, "rgb")[0] for path in args.images]
     results = localizer.localize_many(queries, k=args.k)
@@ -111,7 +116,10 @@ def _cmd_zoo_fetch(args: argparse.Namespace) -> None:
 
 
 def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
-    """Add ``export``, ``localize`` and ``zoo list|info|fetch`` to the subparsers ``sub``."""
+    """Add ``export``, ``localize`` and ``zoo list|info|fetch`` to the subparsers ``sub``.
+
+    Numeric options name their argument type (``type="positive_int"``): ``semloc.cli``
+    registers these range-checked types with its parsers (a lower layer cannot import it)."""
     p = sub.add_parser("export", help="write a zoo bundle: a trained model or a full localizer")
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--ckpt", help="checkpoint of a place-recognition/segmentation/fusion fit")
@@ -125,7 +133,7 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     p.add_argument("--sd", help="--localizer: SD (segmentation NetVLAD) bundle or card name")
     p.add_argument("--data", help="--localizer: dataset of the prior map (any reader)")
     p.add_argument("--traversal", nargs="+", default=None, help="map traversals (default: all)")
-    p.add_argument("--w", type=float, default=None, help="Eq. 3.6 W (default: chosen on val)")
+    p.add_argument("--w", type="fraction", default=None, help="Eq. 3.6 W (default: chosen on val)")
     p.add_argument("--fusion-model", default=None, help="feature-level fusion bundle instead")
     p.add_argument(
         "--fusion-rule",
@@ -133,7 +141,7 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
         default="eq3.6",
         help="decision-level rule: Eq. 3.6 with one W, or a W per query (fitted on val)",
     )
-    p.add_argument("--k", type=int, default=10, help="length of the fused top-K lists")
+    p.add_argument("--k", type="positive_int", default=10, help="length of the fused top-K lists")
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("localize", help="where were these images taken? (a localizer bundle)")
@@ -141,7 +149,9 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     p.add_argument("images", nargs="+", metavar="IMAGE")
     p.add_argument("--json", action="store_true", help="print JSON (a list for several images)")
     p.add_argument("--viz", default=None, help="PNG of each query beside its top matches")
-    p.add_argument("--k", type=int, default=5, help="matches to report (<= the bundle's K)")
+    p.add_argument(
+        "--k", type="positive_int", default=5, help="matches to report (<= the bundle's K)"
+    )
     p.set_defaults(func=_cmd_localize)
 
     zoo = sub.add_parser("zoo", help="the model cards of zoo/")
@@ -154,7 +164,9 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     p.set_defaults(func=_cmd_zoo_info)
     p = zsub.add_parser("fetch", help="download (URL cards) and verify a model's bundle")
     p.add_argument("name")
-    p.add_argument("--timeout", type=float, default=10.0, help="network timeout in seconds")
+    p.add_argument(
+        "--timeout", type="positive_float", default=10.0, help="network timeout in seconds"
+    )
     p.set_defaults(func=_cmd_zoo_fetch)
     for p in zsub.choices.values():
         p.add_argument("--zoo", default=None, help="cards folder (default: $SEMLOC_ZOO or zoo/)")

@@ -1,0 +1,454 @@
+"""Reliability under adversarial use: signals stop training resumably and are never recorded
+as a finished stage, outputs replace only what semloc wrote, argument and config ranges
+are checked before any work, and oversized images are refused from their header."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+import warnings
+import zlib
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from semloc.cli import main
+from semloc.data.images import MAX_PIXELS, load_rgb
+from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
+from semloc.errors import SemlocInputError
+from semloc.io import guard_output
+from semloc.pipeline.config import load_config
+from semloc.retrieval.index import SIDECAR_FILE, build_index
+from semloc.tasks.place_recognition import PlaceRecognitionModule
+
+TESTS = Path(__file__).resolve().parent
+REPO = TESTS.parent
+PIPELINE = REPO / "configs" / "pipeline" / "synthtown.yaml"
+LOCALIZER = "localizer-synthtown-small"
+EXIT_CODES = {signal.SIGTERM: 143, signal.SIGINT: 130}
+
+
+class StepMarker(L.Callback):
+    """Test helper, imported by the fits below (``test_reliability.StepMarker``): appends
+    the global step to ``path`` after every training batch and sleeps ``delay`` seconds,
+    so that a test knows training has begun and signals it mid-epoch."""
+
+    def __init__(self, path: str, delay: float = 0.1) -> None:
+        self.path, self.delay = Path(path), delay
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        with self.path.open("a") as f:
+            f.write(f"{trainer.global_step}\n")
+        time.sleep(self.delay)
+
+
+def _steps(path: Path) -> list[int]:
+    return [int(s) for s in path.read_text().split()] if path.is_file() else []
+
+
+def _one_line_error(capsys, argv, *needles) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("semloc: error:") and "Traceback" not in err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+# ------------------------------------------------------------------- signals
+def _fit_config(folder: Path, data: Path, steps: Path) -> Path:
+    """A small segmentation fit on SynthTown tiny's source city (6 batches of 2 per epoch,
+    random init, 64 x 80 images) whose StepMarker logs every step into ``steps``."""
+    config = {
+        "base": str(REPO / "configs" / "segmentation" / "synthtown_source.yaml"),
+        "trainer": {
+            "max_epochs": 20,
+            "limit_val_batches": 1,
+            "enable_progress_bar": False,
+            "enable_model_summary": False,
+            "default_root_dir": str(folder),
+            "logger": {"init_args": {"save_dir": str(folder), "name": "fit", "version": 0}},
+            "callbacks": [
+                {
+                    "class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                    "init_args": {"filename": "last", "enable_version_counter": False},
+                },
+                {"class_path": "test_reliability.StepMarker", "init_args": {"path": str(steps)}},
+            ],
+        },
+        "model": {
+            "init_args": {
+                "encoder_weights": None,
+                "encoder_depth": 4,
+                "decoder_channels": 32,
+                "log_images": 0,
+            }
+        },
+        "data": {
+            "root": str(data / "source-city"),
+            "image_size": [64, 80],
+            "batch_size": 2,
+            "eval_batch_size": 4,
+        },
+    }
+    path = folder / "fit.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def _signalled(argv: list[str], steps: Path, signum: signal.Signals) -> tuple[int, str]:
+    """Run ``python -m semloc ARGV`` until its first training step, then send ``signum``;
+    its exit code and stderr."""
+    paths = [str(TESTS), *filter(None, [os.environ.get("PYTHONPATH")])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "semloc", *argv],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not _steps(steps):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"no training step: {proc.communicate()[1][-2000:]}")
+        time.sleep(0.05)
+    proc.send_signal(signum)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail(f"{signum.name} did not stop: {proc.communicate()[1][-2000:]}")
+    return proc.returncode, err
+
+
+@pytest.fixture
+def in_process_fit(monkeypatch):
+    """Fits in this process find ``test_reliability.StepMarker`` (whatever pytest's import
+    mode) and use one torch thread, as the subprocesses do: on 2 cores shared with another
+    busy process, two OpenMP threads make a step of these fits 4 s instead of 0.1 s."""
+    monkeypatch.syspath_prepend(str(TESTS))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_stops_fit_with_a_resumable_last_ckpt(
+    signum, synthtown_tiny, tmp_path, in_process_fit
+):
+    steps = tmp_path / "steps.txt"
+    config = _fit_config(tmp_path, synthtown_tiny, steps)
+    code, err = _signalled(["fit", "--config", str(config)], steps, signum)
+    last = tmp_path / "fit" / "version_0" / "checkpoints" / "last.ckpt"
+    assert code == EXIT_CODES[signum], err
+    assert err.strip().splitlines()[-1] == (
+        f"semloc: stopped by {signum.name} (saved {last} to resume from)"
+    )
+    saved = torch.load(last, map_location="cpu", weights_only=False)
+    done = _steps(steps)
+    assert saved["global_step"] == done[-1] < 6 and saved["epoch"] == 0  # mid-epoch
+    assert saved["optimizer_states"]  # resumable, not weights only
+
+    steps.unlink()
+    resume = ["fit", "--config", str(config), "--trainer.max_epochs=1", f"--ckpt_path={last}"]
+    assert main(resume) == 0
+    assert _steps(steps) == list(range(done[-1] + 1, 7))  # the rest of epoch 0
+
+
+def _pipeline_config(folder: Path, data: Path, steps: Path) -> Path:
+    """The SynthTown pipeline on the tiny fixture whose teacher is :func:`_fit_config`'s."""
+    teacher = _fit_config(folder, data, steps)
+    variant = {
+        "base": str(PIPELINE),
+        "data": {"synthtown": None, "path": str(data)},
+        "segmentation": {"teacher": {"config": str(teacher), "overrides": {}}},
+    }
+    path = folder / "pipeline.yaml"
+    path.write_text(yaml.safe_dump(variant))
+    return path
+
+
+def _signal_self_after_step(steps: Path, signum: signal.Signals) -> threading.Thread:
+    """A thread that sends ``signum`` to this process once ``steps`` has a line."""
+
+    def wait_and_signal() -> None:
+        deadline = time.monotonic() + 120
+        while not _steps(steps) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signum)
+
+    thread = threading.Thread(target=wait_and_signal, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_pipeline_never_records_an_interrupted_stage_and_a_rerun_resumes_it(
+    synthtown_tiny, tmp_path, in_process_fit, capsys
+):
+    steps, out = tmp_path / "steps.txt", tmp_path / "run"
+    config = _pipeline_config(tmp_path, synthtown_tiny, steps)
+    argv = ["pipeline", "--config", str(config), "--out", str(out)]
+    code, err = _signalled(argv, steps, signal.SIGTERM)
+    assert code == 143, err
+    assert "stage teacher: interrupted, not recorded; rerun to resume" in err
+    assert (out / "split" / "stage.json").is_file()
+    assert not (out / "teacher" / "stage.json").exists()
+    assert (out / "teacher" / "pending.json").is_file()
+    last = out / "teacher" / "tb" / "version_0" / "checkpoints" / "last.ckpt"
+    first = _steps(steps)
+    assert torch.load(last, map_location="cpu", weights_only=False)["global_step"] == first[-1]
+
+    # the rerun resumes the stage from last.ckpt (a real SIGINT to this process stops it)
+    steps.unlink()
+    sender = _signal_self_after_step(steps, signal.SIGINT)
+    assert main(argv) == 130
+    sender.join()
+    err = capsys.readouterr().err
+    assert "stage teacher (resuming)" in err and "stopped by SIGINT" in err
+    assert _steps(steps)[0] == first[-1] + 1
+    assert not (out / "teacher" / "stage.json").exists()
+
+
+# -------------------------------------------------------------- output guard
+def _store(path: Path, rows: int = 12, dim: int = 8) -> DescriptorStore:
+    meta = {
+        "model_id": "netvlad-test",
+        "model_hash": "h1",
+        "modality": "rgb",
+        "traversal": "day",
+        "paths": [f"day/{i:06d}.png" for i in range(rows)],
+        "normalisation": "l2",
+    }
+    vectors = np.random.default_rng(0).standard_normal((rows, dim)).astype(np.float32)
+    with DescriptorStoreWriter(path, rows, dim, meta) as writer:
+        writer.write(vectors / np.linalg.norm(vectors, axis=1, keepdims=True))
+    return DescriptorStore.open(path)
+
+
+def test_guard_output_allows_only_semloc_outputs(tmp_path):
+    assert guard_output(tmp_path / "new", "index.json", "an index folder") == tmp_path / "new"
+    (tmp_path / "empty").mkdir()
+    guard_output(tmp_path / "empty", "index.json", "an index folder")
+    (tmp_path / "ours").mkdir()
+    (tmp_path / "ours" / "index.json").write_text("{}")
+    guard_output(tmp_path / "ours", "index.json", "an index folder")
+    (tmp_path / "a-file").write_text("keep me")
+    (tmp_path / "dataset").mkdir()
+    (tmp_path / "dataset" / "manifest.csv").write_text("path\n")
+    for foreign in ("a-file", "dataset"):
+        with pytest.raises(SemlocInputError, match=f"{foreign}: exists and is not an index"):
+            guard_output(tmp_path / foreign, "index.json", "an index folder")
+
+
+def test_index_build_replaces_only_an_index_folder(tmp_path, capsys):
+    store = _store(tmp_path / "db")
+    build = ["index", "build", "--store", str(store.path)]
+    a_file, dataset = tmp_path / "notes.txt", tmp_path / "dataset"
+    a_file.write_text("keep me")
+    dataset.mkdir()
+    (dataset / "manifest.csv").write_text("path,traversal\n")
+    for target in (a_file, dataset):
+        _one_line_error(capsys, [*build, "--out", str(target)], str(target), "not an index folder")
+    assert a_file.read_text() == "keep me" and (dataset / "manifest.csv").is_file()
+    index = tmp_path / "index"
+    assert main([*build, "--out", str(index)]) == 0
+    assert main([*build, "--out", str(index)]) == 0  # its own output: replaced
+    assert (index / SIDECAR_FILE).is_file()
+
+
+def test_file_outputs_refuse_folders_and_unknown_suffixes(tmp_path, capsys):
+    store = _store(tmp_path / "db")
+    build_index(store).save(tmp_path / "index")
+    search = ["index", "search", "--index", str(tmp_path / "index"), "--queries", str(store.path)]
+    _one_line_error(capsys, [*search, "--out", str(tmp_path)], str(tmp_path), "is a folder")
+    _one_line_error(capsys, [*search, "--out", str(tmp_path / "hits.txt")], "hits.txt", ".json")
+    localize = ["localize", "--bundle", LOCALIZER, str(tmp_path / "query.png")]
+    _one_line_error(capsys, [*localize, "--viz", str(tmp_path)], str(tmp_path), "is a folder")
+    _one_line_error(capsys, [*localize, "--viz", str(tmp_path / "out.xyz")], "out.xyz", ".png")
+
+
+def test_concurrent_index_saves_all_succeed_and_leave_one_folder(tmp_path):
+    index = build_index(_store(tmp_path / "db"))
+    target, errors = tmp_path / "maps" / "idx", []
+
+    def save_repeatedly() -> None:
+        try:
+            for _ in range(20):
+                index.save(target)
+        except Exception as exc:  # noqa: BLE001 - any failure is the finding
+            errors.append(exc)
+
+    threads = [threading.Thread(target=save_repeatedly) for _ in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == []
+    assert [p.name for p in target.parent.iterdir()] == ["idx"]  # no .idx.old.* / .tmp left
+    assert len(type(index).load(target)) == len(index)
+
+
+# ------------------------------------------------------------------ limits
+@pytest.fixture(scope="module")
+def pr_checkpoint(tmp_path_factory) -> Path:
+    """An untrained PlaceRecognitionModule (AlexNet, 8 clusters: 2048-d) laid out as
+    Lightning saves one."""
+    module = PlaceRecognitionModule(
+        backbone="alexnet", pretrained=None, num_clusters=8, allow_uninitialised=True
+    )
+    path = tmp_path_factory.mktemp("ckpt") / "best.ckpt"
+    state = {
+        "state_dict": module.state_dict(),
+        "hyper_parameters": dict(module.hparams),
+        "datamodule_hyper_parameters": {"root": "elsewhere", "modality": "rgb"},
+        "pytorch-lightning_version": L.__version__,
+    }
+    torch.save(state, path)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (
+            ["index", "search", "--index", "i", "--queries", "q", "--out", "o.json", "--k", "0"],
+            "--k",
+        ),
+        (["index", "build", "--store", "s", "--out", "o", "--pca-dim", "0"], "--pca-dim"),
+        (
+            ["extract", "--ckpt", "c", "--data", "d", "--out", "o", "--batch-size", "0"],
+            "--batch-size",
+        ),
+        (
+            [
+                "segment",
+                "predict",
+                "--ckpt",
+                "c",
+                "--data",
+                "d",
+                "--out",
+                "o",
+                "--batch-size",
+                "-2",
+            ],
+            "--batch-size",
+        ),
+        (
+            ["segment", "select", "--predicted", "p", "--out", "o", "--per-traversal", "0"],
+            "--per-traversal",
+        ),
+        (
+            ["segment", "adjust-horizon", "--source", "s", "--out", "o", "--target-horizon", "nan"],
+            "--target-horizon",
+        ),
+        (["pca", "--ckpt", "c", "--out", "o", "--dim", "0"], "--dim"),
+        (["data", "synthtown", "--out", "o", "--seed", "-1"], "--seed"),
+        (["data", "split", "d", "--gap", "-1"], "--gap"),
+        (["localize", "--bundle", "b", "x.png", "--k", "0"], "--k"),
+        (["export", "--localizer", "--out", "o", "--w", "1.5"], "--w"),
+        (["export", "--localizer", "--out", "o", "--k", "0"], "--k"),
+        (["zoo", "fetch", "card", "--timeout", "inf"], "--timeout"),
+        (["index", "build", "--store", "s", "--out", "o", "--pca-dim", "many"], "--pca-dim"),
+    ],
+)
+def test_numeric_options_out_of_range_are_parser_errors(capsys, argv, option):
+    err = _one_line_error(capsys, argv, f"argument {option}: expected")
+    assert repr(argv[-1]) in err
+
+
+@pytest.mark.parametrize("gap", ["nan", "inf", "-0.5"])
+def test_data_split_refuses_a_bad_gap_and_keeps_the_manifest(synthtown_tiny, tmp_path, capsys, gap):
+    data = tmp_path / "data"
+    shutil.copytree(synthtown_tiny, data, ignore=shutil.ignore_patterns("source-city"))
+    before = (data / "manifest.csv").read_bytes()
+    _one_line_error(capsys, ["data", "split", str(data), "--gap", gap], "--gap", repr(gap))
+    assert (data / "manifest.csv").read_bytes() == before
+
+
+def test_pca_dim_above_the_descriptor_dimension_is_refused_before_fitting(
+    pr_checkpoint, tmp_path, capsys
+):
+    argv = ["pca", "--ckpt", str(pr_checkpoint), "--dim", "4096", "--out", str(tmp_path / "p")]
+    _one_line_error(capsys, argv, "--dim 4096", "2048-d")
+
+
+# --------------------------------------------------------------- pixel cap
+def _png_claiming(path: Path, width: int, height: int) -> Path:
+    """A PNG whose header says ``width x height`` 1-bit pixels, with one compressed row:
+    a few bytes on disk that would decode to width x height x 3 bytes as RGB."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    header = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)
+    row = zlib.compress(b"\0" * (1 + (width + 7) // 8))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", row) + chunk(b"IEND", b"")
+    )
+    return path
+
+
+@pytest.mark.parametrize("side", [9_000, 20_000])  # below / above PIL's own bomb limits
+def test_images_above_the_pixel_cap_are_refused_from_the_header(tmp_path, side):
+    assert side * side > MAX_PIXELS
+    path = _png_claiming(tmp_path / "big.png", side, side)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no DecompressionBombWarning either
+        with pytest.raises(SemlocInputError, match=rf"{re.escape(str(path))}: image.* 64 Mpx"):
+            load_rgb(path)
+
+
+def test_localize_refuses_a_decompression_bomb_in_one_line(tmp_path, capsys):
+    path = _png_claiming(tmp_path / "bomb.png", 20_000, 20_000)
+    _one_line_error(capsys, ["localize", "--bundle", LOCALIZER, str(path)], str(path), "64 Mpx")
+
+
+# ------------------------------------------------------- pipeline config ranges
+@pytest.mark.parametrize(
+    ("section", "field", "value"),
+    [
+        ("evaluation", "k", -1),
+        ("evaluation", "batch_size", 0),
+        ("evaluation", "gallery_rows", -1),
+        ("evaluation", "radius_m", 0.0),
+        ("evaluation", "radius_m", float("inf")),
+        ("data", "split_gap_m", float("nan")),
+        ("data", "split_gap_m", -1.0),
+        ("segmentation", "per_traversal", 0),
+        ("keypoint", "max_keypoints", 0),
+        ("keypoint", "ratio", 0.0),
+        ("keypoint", "ratio", 1.5),
+    ],
+)
+def test_pipeline_config_ranges_name_the_field(tmp_path, section, field, value):
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(yaml.safe_dump({"base": str(PIPELINE), section: {field: value}}))
+    with pytest.raises(SemlocInputError, match=f"{section}.{field}: expected"):
+        load_config(variant)
+
+
+def test_pipeline_with_a_bad_k_fails_before_the_first_stage(tmp_path, capsys):
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(yaml.safe_dump({"base": str(PIPELINE), "evaluation": {"k": -1}}))
+    out = tmp_path / "run"
+    argv = ["pipeline", "--config", str(variant), "--out", str(out)]
+    _one_line_error(capsys, argv, "evaluation.k: expected an integer >= 1, got -1")
+    assert not (out / "data").exists()
