@@ -7,8 +7,8 @@ self-training on SynthTown, against the thesis's image-level selection and an or
 2. The ``colour`` teacher (semloc's default augmentation) labels the target city's query
    traversals. (The first run of this script labelled with whichever teacher scored
    higher on the held-out images — a selection on them; it was ``colour``, the default,
-   which is now fixed in :data:`LABELLER` so that no held-out score chooses anything.) Students, all with the
-   same budget (``--student-epochs``) and the ``conditions`` augmentation:
+   which is now fixed in :data:`LABELLER` so that no held-out score chooses anything.)
+   Students, all with the same budget (``--student-epochs``) and the ``conditions`` augmentation:
    - ``retrained1`` / ``retrained2``: the thesis's Retrained-1 on the ~N most confident
      whole images per traversal (image-level selection, every pixel trusted, student
      from ImageNet), and Retrained-2 (+ the source images moved to the target horizon);

@@ -364,6 +364,8 @@ def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
     low, high = gain["ci95"]
     assert low <= high and low >= -100.0 and high <= 100.0
     # the two seeds trained different networks: their LD stores differ
-    stores = [np.load(next((out / f"seed-{s}" / "stores" / "ld").glob("*.npy"))) for s in (0, 1)]
+    first = [sorted((out / f"seed-{s}" / "stores" / "ld").glob("*.npy"))[0] for s in (0, 1)]
+    assert first[0].name == first[1].name
+    stores = [np.load(path) for path in first]
     assert not np.array_equal(stores[0], stores[1])
     assert "mean ± standard deviation" in (out / "report.md").read_text()

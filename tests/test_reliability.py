@@ -367,7 +367,10 @@ def pr_checkpoint(tmp_path_factory) -> Path:
         (["index", "build", "--store", "s", "--out", "o", "--pca-dim", "many"], "--pca-dim"),
     ],
 )
-def test_numeric_options_out_of_range_are_parser_errors(capsys, argv, option):
+def test_numeric_options_out_of_range_are_parser_errors(
+    capsys, monkeypatch, tmp_path, argv, option
+):
+    monkeypatch.chdir(tmp_path)  # the relative paths of ``argv``, were a command to run
     err = _one_line_error(capsys, argv, f"argument {option}: expected")
     assert repr(argv[-1]) in err
 
