@@ -284,23 +284,26 @@ def test_file_outputs_refuse_folders_and_unknown_suffixes(tmp_path, capsys):
 
 def test_concurrent_index_saves_all_succeed_and_leave_one_folder(tmp_path):
     index = build_index(_store(tmp_path / "db"))
-    target, errors = tmp_path / "maps" / "idx", []
+    errors: list[Exception] = []
 
-    def save_repeatedly() -> None:
+    def save_repeatedly(target: Path, start: threading.Barrier) -> None:
+        start.wait()
         try:
-            for _ in range(20):
+            for _ in range(10):
                 index.save(target)
         except Exception as exc:  # noqa: BLE001 - any failure is the finding
             errors.append(exc)
 
-    threads = [threading.Thread(target=save_repeatedly) for _ in range(3)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    assert errors == []
-    assert [p.name for p in target.parent.iterdir()] == ["idx"]  # no .idx.old.* / .tmp left
-    assert len(type(index).load(target)) == len(index)
+    for attempt in range(10):  # the race needs a few tries to show
+        target, start = tmp_path / f"maps-{attempt}" / "idx", threading.Barrier(3)
+        threads = [threading.Thread(target=save_repeatedly, args=(target, start)) for _ in range(3)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert errors == []
+        assert [p.name for p in target.parent.iterdir()] == ["idx"]  # no .idx.old.* / .tmp
+        assert len(type(index).load(target)) == len(index)
 
 
 # ------------------------------------------------------------------ limits
@@ -449,8 +452,12 @@ def test_pipeline_config_ranges_name_the_field(tmp_path, section, field, value):
 
 
 def test_pipeline_with_a_bad_k_fails_before_the_first_stage(tmp_path, capsys):
+    # a data folder that the first stage would refuse: a check after it would come too late
+    data = {"synthtown": None, "path": str(tmp_path / "no-data")}
     variant = tmp_path / "variant.yaml"
-    variant.write_text(yaml.safe_dump({"base": str(PIPELINE), "evaluation": {"k": -1}}))
+    variant.write_text(
+        yaml.safe_dump({"base": str(PIPELINE), "data": data, "evaluation": {"k": -1}})
+    )
     out = tmp_path / "run"
     argv = ["pipeline", "--config", str(variant), "--out", str(out)]
     _one_line_error(capsys, argv, "evaluation.k: expected an integer >= 1, got -1")
