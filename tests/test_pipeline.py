@@ -344,6 +344,8 @@ def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
     variant = tmp_path / "two-seeds.yaml"
     variant.write_text(
         f"base: {CONFIG}\nseeds: [0, 1]\n"
+        # a 3-epoch teacher labels few classes: any confident mask may be a pseudo label
+        "segmentation: {min_classes: 1}\n"
         "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
     )
     out = tmp_path / "run"

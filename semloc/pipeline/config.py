@@ -57,6 +57,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "horizon_adjusted_source": (bool, False),  # Retrained-2: + the source, horizon moved
         "query_traversals": (list, None),  # traversals to pseudo-label (all queries when None)
         "per_traversal": (int, 150),
+        "min_classes": (int, 4),  # thesis selection: a picked mask shows at least this many
         # thesis: whole confident images; class_balanced: per-class confident pixels (CBST)
         "selection": (str, "thesis"),
         "keep_fraction": ((int, float), 0.5),  # class_balanced: share of each class's pixels
@@ -327,6 +328,7 @@ RANGES: dict[tuple[str, str], tuple[Callable[[Any], bool], str]] = {
     ("evaluation", "radius_m"): _FINITE_POSITIVE,
     ("data", "split_gap_m"): _FINITE_NON_NEGATIVE,
     ("segmentation", "per_traversal"): _AT_LEAST_1,
+    ("segmentation", "min_classes"): _AT_LEAST_1,
     ("keypoint", "max_keypoints"): _AT_LEAST_1,
     ("keypoint", "ratio"): (lambda v: 0 < v <= 1, "a ratio in (0, 1]"),  # NaN fails too
 }

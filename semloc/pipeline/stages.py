@@ -234,6 +234,7 @@ def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]
             predicted,
             selected,
             per_traversal=seg["per_traversal"],
+            min_coverage=seg["min_classes"],
             traversals=traversals,
             seed=ctx.seed,
         )

@@ -105,7 +105,9 @@ def _candidates(
     rows = rows[rows["coverage"] >= min_coverage]
     if rows.empty:
         raise SemlocInputError(
-            f"{table.source}: no query image with predicted labels covers {min_coverage} classes"
+            f"{table.source}: no query image with predicted labels covers {min_coverage} "
+            "classes (an under-trained teacher? train it longer or lower "
+            "segmentation.min_classes)"
         )
     return rows
 
