@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
 from semloc.errors import SemlocInputError, require_file
+from semloc.io import NO_SPACE_ERRNOS, no_space
 from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
 
 USER_ERROR = 2
@@ -89,6 +90,8 @@ def ensure_writable_dir(path: Path) -> Path:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
+        if exc.errno in NO_SPACE_ERRNOS:
+            raise no_space(path) from None
         raise SemlocInputError(
             f"{path}: output directory not writable ({exc.strerror or exc})"
         ) from None
@@ -398,7 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     A fit (``semloc fit``, a pipeline's training stage) stopped by SIGTERM or SIGINT saves
     ``last.ckpt`` and ends with one line and exit code 143 / 130; SIGINT elsewhere
-    exits 130 too."""
+    exits 130 too. A full disk is one line naming the path and the free space, exit 2."""
     words = list(sys.argv[1:] if argv is None else argv)
     try:
         if words and words[0] in LIGHTNING_COMMANDS:
@@ -408,6 +411,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.func(args)
     except SemlocInputError as exc:
         print(f"semloc: error: {exc}", file=sys.stderr)
+        return USER_ERROR
+    except OSError as exc:  # a full disk met outside semloc's own writers (Lightning's logs)
+        if exc.errno not in NO_SPACE_ERRNOS:
+            raise
+        print(f"semloc: error: {no_space(exc.filename or '.')}", file=sys.stderr)
         return USER_ERROR
     except Interrupted as exc:
         print(f"semloc: {exc}", file=sys.stderr)

@@ -2,7 +2,9 @@
 
 Every output is written to a temporary file in the destination folder and then
 renamed over the target (``os.replace`` is atomic on POSIX), so an interrupted
-job leaves either the old file or the new one, never a truncated one.
+job leaves either the old file or the new one, never a truncated one. A disk that
+fills up on the way is one line naming the output and the space there is
+(:func:`no_space`), with the temporary removed and the old output kept.
 """
 
 from __future__ import annotations
@@ -20,6 +22,48 @@ from pathlib import Path
 from typing import Any
 
 from semloc.errors import SemlocInputError
+
+NO_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _megabytes(size: int) -> str:
+    return f"{size / 1e6:.1f} MB"
+
+
+def no_space(target: str | os.PathLike, needed: int | None = None) -> SemlocInputError:
+    """The one-line error for a write of ``target`` that the disk (or quota) had no room
+    for: the path, the space the step needs when known, the space free there."""
+    target = Path(target)
+    folder = next((p for p in (target.parent, *target.parents) if p.exists()), Path("."))
+    free = _megabytes(shutil.disk_usage(folder).free)
+    need = f"needs {_megabytes(needed)}, " if needed is not None else ""
+    return SemlocInputError(f"{target}: no space left on device ({need}{free} free in {folder})")
+
+
+@contextmanager
+def space_checked(target: str | os.PathLike, needed: int | None = None) -> Iterator[None]:
+    """Turn a full disk (ENOSPC, EDQUOT) met while writing ``target`` into :func:`no_space`."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in NO_SPACE_ERRNOS:
+            raise no_space(target, needed) from None
+        raise
+
+
+def reserve(file: str | os.PathLike, size: int, target: str | os.PathLike) -> None:
+    """Allocate the first ``size`` bytes of ``file`` on disk now (``posix_fallocate``), so
+    that a memory map over it can never meet a full disk: writing through a map to blocks
+    the disk has not got is a SIGBUS, not an error. A filesystem without ``fallocate``
+    gets a free-space check instead. ``target`` names the output in the error."""
+    with space_checked(target, size), open(file, "r+b") as f:
+        try:
+            os.posix_fallocate(f.fileno(), 0, size)
+        except OSError as exc:
+            if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                raise
+            if shutil.disk_usage(Path(file).parent).free < size:
+                raise no_space(target, size) from None
 
 
 def _process_umask() -> int:
@@ -47,7 +91,8 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
+        with space_checked(target):
+            yield tmp_path
         os.chmod(tmp_path, FILE_MODE)
         os.replace(tmp_path, target)
     finally:
@@ -74,7 +119,8 @@ def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
             f"{target.parent}: output folder not writable ({exc.strerror or exc})"
         ) from None
     try:
-        yield tmp
+        with space_checked(target):
+            yield tmp
         os.chmod(tmp, DIR_MODE)
         _replace_dir(tmp, target)
     finally:

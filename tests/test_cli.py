@@ -127,3 +127,14 @@ def test_segment_adjust_horizon_moves_source_city_to_target(tiny, tmp_path, caps
     after = table_horizon(GeoImageTable.load(out))
     assert abs(before - target) > 0.1  # the source city is pitched differently
     assert abs(after - target) < 0.03
+
+
+def test_the_command_line_is_built_without_importing_the_heavy_libraries():
+    # `semloc --help` must start fast: torch & co. are imported by the commands that use them
+    heavy = ("torch", "pandas", "scipy", "lightning", "matplotlib", "PIL", "torchmetrics")
+    code = (
+        "import sys, semloc.cli as cli; cli.build_parser(); "
+        f"print(','.join(m for m in {heavy!r} if m in sys.modules))"
+    )
+    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert found.stdout.strip() == ""

@@ -166,7 +166,7 @@ def test_the_config_string_reads_back_as_the_file_does(tmp_path):
         ("base: missing.yaml\n", "base: missing.yaml not found"),
         ("base: 3\n", "base: expected a path or a list of paths, got 3"),
         ("base: [ok.yaml, {a: 1}]\n", "base: expected a path or a list of paths"),
-        ("base: ok.yaml\ntrainer: [unclosed\n", "base: cannot be read, not valid YAML"),
+        ("base: ok.yaml\ntrainer: [unclosed\n", "cannot be read, not valid YAML"),
     ],
 )
 def test_bad_bases_are_one_line_input_errors(tmp_path, text, needle):

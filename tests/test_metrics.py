@@ -6,7 +6,6 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import EARTH_RADIUS_M, haversine
 from semloc.retrieval.metrics import (
-    RecallAtN,
     evaluate,
     is_positive_matrix,
     positives_by_distance,
@@ -14,6 +13,7 @@ from semloc.retrieval.metrics import (
     recall_at_n,
     top1_recall_at_d,
 )
+from semloc.retrieval.recall_metric import RecallAtN
 from semloc.retrieval.search import exact_search
 
 

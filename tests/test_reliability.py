@@ -4,6 +4,8 @@ are checked before any work, and oversized images are refused from their header.
 
 from __future__ import annotations
 
+import errno
+import json
 import os
 import re
 import shutil
@@ -22,14 +24,15 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from PIL import Image
 
 from semloc.cli import main
 from semloc.data.images import MAX_PIXELS, load_rgb
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
-from semloc.io import guard_output
+from semloc.io import guard_output, write_json_atomic
 from semloc.pipeline.config import load_config
-from semloc.retrieval.index import SIDECAR_FILE, build_index
+from semloc.retrieval.index import INDEX_FILE, SIDECAR_FILE, build_index
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 TESTS = Path(__file__).resolve().parent
@@ -225,8 +228,8 @@ def test_pipeline_never_records_an_interrupted_stage_and_a_rerun_resumes_it(
 
 
 # -------------------------------------------------------------- output guard
-def _store(path: Path, rows: int = 12, dim: int = 8) -> DescriptorStore:
-    meta = {
+def _store_meta(rows: int) -> dict:
+    return {
         "model_id": "netvlad-test",
         "model_hash": "h1",
         "modality": "rgb",
@@ -234,6 +237,10 @@ def _store(path: Path, rows: int = 12, dim: int = 8) -> DescriptorStore:
         "paths": [f"day/{i:06d}.png" for i in range(rows)],
         "normalisation": "l2",
     }
+
+
+def _store(path: Path, rows: int = 12, dim: int = 8) -> DescriptorStore:
+    meta = _store_meta(rows)
     vectors = np.random.default_rng(0).standard_normal((rows, dim)).astype(np.float32)
     with DescriptorStoreWriter(path, rows, dim, meta) as writer:
         writer.write(vectors / np.linalg.norm(vectors, axis=1, keepdims=True))
@@ -462,3 +469,158 @@ def test_pipeline_with_a_bad_k_fails_before_the_first_stage(tmp_path, capsys):
     argv = ["pipeline", "--config", str(variant), "--out", str(out)]
     _one_line_error(capsys, argv, "evaluation.k: expected an integer >= 1, got -1")
     assert not (out / "data").exists()
+
+
+# --------------------------------------------------- fit configuration errors
+FIT = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
+
+
+def _fit_error(capsys, monkeypatch, tmp_path, *arguments: str) -> str:
+    """The last stderr line of a ``semloc fit`` of FIT + ``arguments`` that must be refused
+    with exit code 2 before any training: the data folder does not exist, so a value that
+    got through would fail later with a message naming no field."""
+    monkeypatch.setattr(sys, "argv", sys.argv[:1])
+    monkeypatch.chdir(tmp_path)  # the config's relative log folder lands here
+    absent = ["--data.root", str(tmp_path / "absent"), "--data.generate=null"]
+    assert main(["fit", "--config", str(FIT), *absent, *arguments]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert not any("usage:" in line or "Traceback" in line for line in lines), lines
+    assert lines[-1].startswith("semloc: error:")
+    return lines[-1]
+
+
+@pytest.mark.parametrize(
+    "argument, needle",
+    [
+        ("--trainer.max_epochz=3", "unrecognized arguments: --trainer.max_epochz=3"),
+        ("--trainer.max_epochs=two", "trainer.max_epochs: expected int, got two"),
+        ("--model.init_args.num_clusters=x", "model.init_args.num_clusters: expected int"),
+        ("--trainer.max_epochs=-5", "trainer: `max_epochs` must be a non-negative integer"),
+        ("--model.init_args.num_clusters=-1", "num_clusters: expected an integer in [1, 4096]"),
+        ("--model.init_args.num_clusters=1000000000", "got 1000000000"),
+        ("--model.init_args.margin=0", "model.init_args.margin: expected a finite number > 0"),
+        ("--data.image_size=[0,0]", "data.image_size: expected a list of 2 values, each an"),
+        ("--data.batch_size=0", "data.batch_size: expected an integer >= 1, got 0"),
+        ("--trainer.default_root_dir=/proc/semloc", "trainer.default_root_dir: /proc/semloc"),
+    ],
+)
+def test_fit_argument_errors_are_one_line_naming_the_field(
+    argument, needle, capsys, monkeypatch, tmp_path
+):
+    assert needle in _fit_error(capsys, monkeypatch, tmp_path, argument)
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("trainer:\n  max_epoks: 2\n", "does not accept option 'trainer.max_epoks'"),
+        ("trainer:\n  max_epochs: two\n", "trainer.max_epochs: expected int, got two"),
+        ("trainer: [1,\n", "variant.yaml: cannot be read, not valid YAML"),
+        ("trainer: !!python/object:os.system {}\n", "variant.yaml: cannot be read, not valid"),
+    ],
+)
+def test_fit_config_file_errors_are_one_line(text, needle, capsys, monkeypatch, tmp_path):
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(f"base: {FIT}\n{text}")
+    assert needle in _fit_error(capsys, monkeypatch, tmp_path, "--config", str(variant))
+
+
+def test_a_missing_fit_config_is_one_line(capsys, monkeypatch, tmp_path):
+    missing = tmp_path / "missing.yaml"
+    err = _fit_error(capsys, monkeypatch, tmp_path, "--config", str(missing))
+    assert f"config: File does not exist: '{missing}'" in err
+
+
+def test_fit_help_still_prints_the_whole_usage(capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", sys.argv[:1])
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage:" in out and "--trainer.max_epochs" in out
+
+
+@pytest.mark.parametrize(
+    "overrides, needles",
+    [
+        ({"trainer": {"max_epokhs": 1}}, ("netvlad.ld (", "max_epokhs")),
+        ({"data": {"batch_size": "four"}}, ("netvlad.ld (", "data.batch_size: expected int")),
+    ],
+)
+def test_a_bad_training_section_stops_the_pipeline_before_its_first_stage(
+    overrides, needles, tmp_path, capsys
+):
+    raw = yaml.safe_load(PIPELINE.read_text())
+    section = {**raw["netvlad"]["ld"], "overrides": overrides}
+    section["config"] = str((PIPELINE.parent / section["config"]).resolve())
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(yaml.safe_dump({"base": str(PIPELINE), "netvlad": {"ld": section}}))
+    out = tmp_path / "run"
+    _one_line_error(capsys, ["pipeline", "--config", str(variant), "--out", str(out)], *needles)
+    assert not (out / "data").exists()
+
+
+# ------------------------------------------------------------------ disk full
+def _disk_full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_store_array_is_allocated_on_disk_before_any_row_is_mapped(tmp_path):
+    # a sparse memory map meets a full disk as SIGBUS: the blocks must be there up front
+    path, meta = tmp_path / "db", _store_meta(500)
+    with DescriptorStoreWriter(path, 500, 64, meta) as writer:
+        assert writer.tmp_path.stat().st_blocks * 512 >= 500 * 64 * 4
+        writer.write(np.ones((500, 64), np.float32))
+
+
+def test_a_store_larger_than_the_free_space_is_one_line_and_leaves_nothing(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "posix_fallocate", _disk_full)
+    with pytest.raises(SemlocInputError, match=r"db\.npy: no space left on device \(needs 0\.1 MB"):
+        _store(tmp_path / "db", rows=500, dim=64)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_while_writing_keeps_the_old_file(tmp_path, monkeypatch):
+    target = tmp_path / "report.json"
+    write_json_atomic(target, {"old": True})
+    monkeypatch.setattr(Path, "write_bytes", _disk_full)
+    with pytest.raises(SemlocInputError, match=r"report\.json: no space left on device \(.* free"):
+        write_json_atomic(target, {"new": True})
+    assert json.loads(target.read_text()) == {"old": True}
+    assert [p.name for p in tmp_path.iterdir()] == ["report.json"]
+
+
+def test_index_build_on_a_full_disk_is_one_line_and_keeps_the_old_index(
+    tmp_path, capsys, monkeypatch
+):
+    store, index = _store(tmp_path / "db"), tmp_path / "index"
+    build = ["index", "build", "--store", str(store.path), "--out", str(index)]
+    assert main(build) == 0
+    before = {p.name: p.read_bytes() for p in index.iterdir()}
+    write_bytes = Path.write_bytes
+
+    def index_file_does_not_fit(path: Path, data: bytes) -> int:
+        if path.name == INDEX_FILE:
+            _disk_full()
+        return write_bytes(path, data)
+
+    monkeypatch.setattr(Path, "write_bytes", index_file_does_not_fit)
+    _one_line_error(capsys, build, f"{index}: no space left on device (")
+    assert {p.name: p.read_bytes() for p in index.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["db.json", "db.npy", "index"]
+
+
+def test_synthtown_generation_on_a_full_disk_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(Image.Image, "save", _disk_full)
+    out = tmp_path / "st"
+    argv = ["data", "synthtown", "--preset", "tiny", "--out", str(out)]
+    _one_line_error(capsys, argv, ".png: no space left on device")
+
+
+def test_an_output_folder_on_a_full_disk_is_named_with_its_free_space(
+    tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setattr(Path, "write_bytes", _disk_full)  # the folder's write probe
+    out = tmp_path / "st"
+    argv = ["data", "synthtown", "--preset", "tiny", "--out", str(out)]
+    _one_line_error(capsys, argv, f"{out}: no space left on device (", "MB free in")

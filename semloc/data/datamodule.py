@@ -43,9 +43,25 @@ from semloc.data.descriptor_data import ConcatenatedDescriptors, DescriptorDatas
 from semloc.data.readers import read_dataset
 from semloc.data.splits import assign_geographic_splits
 from semloc.data.table import GeoImageTable
-from semloc.errors import SemlocInputError
+from semloc.errors import (
+    FINITE_NON_NEGATIVE,
+    IMAGE_SIZE,
+    Check,
+    SemlocInputError,
+    check_fields,
+    integer,
+)
 
 SPLITS = ("train", "val", "test")
+DATA_RANGES: dict[str, Check] = {
+    "image_size": IMAGE_SIZE,
+    "batch_size": integer(1),
+    "eval_batch_size": integer(1),
+    "num_workers": integer(0),
+    "split_gap_m": FINITE_NON_NEGATIVE,
+    "split_variant": integer(0),
+}
+"""Checked when the datamodule is built: one line naming the field."""
 DATABASE, QUERIES, LABELLED = "database", "queries", "labelled"
 RETRIEVAL_ROLES = (DATABASE, QUERIES)
 TrainOn = Literal["tuples", "labelled_images"]
@@ -123,6 +139,7 @@ class GeoDataModule(L.LightningDataModule):
         train_queries_from: Sequence[str] = ("train",),
     ) -> None:
         super().__init__()
+        check_fields(locals(), DATA_RANGES, prefix="data.")
         if train_on not in ("tuples", "labelled_images"):
             raise SemlocInputError(f"train_on must be tuples or labelled_images, got {train_on!r}")
         if train_on == "labelled_images" and modality != "rgb":

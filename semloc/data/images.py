@@ -29,7 +29,9 @@ def _too_large(path: Path, size: tuple[int, int] | None = None) -> SemlocInputEr
     )
 
 
-def _open(path: str | Path) -> Image.Image:
+def open_image(path: str | Path) -> Image.Image:
+    """The decoded image at ``path``, in its own mode, under the one size policy: refused from
+    its header above :data:`MAX_PIXELS`, and a missing or corrupt file is one line."""
     path = Path(path)
     if not path.is_file():
         raise SemlocInputError(f"{path}: image file not found")
@@ -50,12 +52,12 @@ def _open(path: str | Path) -> Image.Image:
 
 def load_rgb(path: str | Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB array of an image file."""
-    return np.asarray(_open(path).convert("RGB"))
+    return np.asarray(open_image(path).convert("RGB"))
 
 
 def load_label(path: str | Path) -> np.ndarray:
     """(H, W) uint8 class-id map from a single-channel (or palette) PNG."""
-    img = _open(path)
+    img = open_image(path)
     if img.mode not in ("L", "P", "I", "I;16"):
         raise SemlocInputError(
             f"{path}: label map must be a single-channel image of class ids, got mode {img.mode}"

@@ -8,23 +8,30 @@ the upper bound of the hand-crafted SD-VL: what it scores with a perfect segment
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
-from rich.console import Console
-from rich.progress import track
 
-from semloc.data.images import load_label, load_rgb
-from semloc.data.table import GeoImageTable
-from semloc.descriptors.handcrafted import class_ratio_pyramid
-from semloc.descriptors.thumbnail import grey_thumbnail
 from semloc.errors import SemlocInputError
+
+if TYPE_CHECKING:
+    from semloc.data.table import GeoImageTable
+
+# The methods import what they use when they run: the CLI reads BASELINES for its
+# --methods choices, and its --help must not import torch.
 
 
 def _thumbnail(table: GeoImageTable, row) -> np.ndarray:
+    from semloc.data.images import load_rgb
+    from semloc.descriptors.thumbnail import grey_thumbnail
+
     return grey_thumbnail(load_rgb(table.resolve(row.path)))
 
 
 def _sd_handcrafted_gt(table: GeoImageTable, row) -> np.ndarray:
+    from semloc.data.images import load_label
+    from semloc.descriptors.handcrafted import class_ratio_pyramid
+
     if not row.label_path:
         raise SemlocInputError(
             f"{table.source}: row {row.path!r} has no label_path (needed by sd_handcrafted_gt)"
@@ -42,6 +49,9 @@ def describe_table(table: GeoImageTable, method: str, progress: bool = True) -> 
     """(n, d) float32 descriptors of every row of ``table`` with a named baseline method."""
     if method not in BASELINES:
         raise SemlocInputError(f"unknown method {method!r}; expected one of {sorted(BASELINES)}")
+    from rich.console import Console
+    from rich.progress import track
+
     fn = BASELINES[method]
     rows = table.df.itertuples(index=False)
     if progress:

@@ -34,7 +34,7 @@ from numpy.lib.format import open_memmap
 
 from semloc import __version__
 from semloc.errors import SemlocInputError
-from semloc.io import read_json_sidecar, write_json_atomic
+from semloc.io import read_json_sidecar, reserve, space_checked, write_json_atomic
 
 REQUIRED_META = ("model_id", "model_hash", "modality", "traversal", "paths", "normalisation")
 """Keys the caller of :class:`DescriptorStoreWriter` must give."""
@@ -115,6 +115,10 @@ class DescriptorStoreWriter:
         self.rows_done = 0
         self._array: np.memmap | None = None
 
+    def _bytes(self) -> int:
+        """Bytes the array needs on disk (its header aside)."""
+        return self.n * self.dim * np.dtype(np.float32).itemsize
+
     # ----------------------------------------------------------------- context
     def __enter__(self) -> DescriptorStoreWriter:
         self.npy_path.parent.mkdir(parents=True, exist_ok=True)
@@ -122,8 +126,14 @@ class DescriptorStoreWriter:
             return self
         self._remove_temporaries()
         shape = (self.n, self.dim)
-        self._array = open_memmap(self.tmp_path, mode="w+", dtype=np.float32, shape=shape)
+        with space_checked(self.npy_path, self._bytes()):
+            self._array = open_memmap(self.tmp_path, mode="w+", dtype=np.float32, shape=shape)
         self.rows_done = 0
+        try:
+            reserve(self.tmp_path, self.tmp_path.stat().st_size, self.npy_path)
+        except SemlocInputError:
+            self._remove_temporaries()
+            raise
         return self
 
     def __exit__(

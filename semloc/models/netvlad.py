@@ -56,6 +56,11 @@ def soft_assignment_alpha(centroids: Tensor, local_features: Tensor) -> float:
     return -math.log(SECOND_NEAREST_WEIGHT) / gap / 2
 
 
+MAX_CLUSTERS = 4096
+"""Most NetVLAD clusters a config or bundle may ask for (the thesis uses 64): a bound that
+keeps a garbled value from becoming a huge allocation."""
+
+
 class NetVLAD(nn.Module):
     """NetVLAD pooling: ``(B, dim, h, w)`` feature maps -> ``(B, num_clusters * dim)``.
 

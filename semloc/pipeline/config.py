@@ -12,14 +12,20 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from semloc.errors import SemlocInputError
+from semloc.errors import (
+    FINITE_NON_NEGATIVE,
+    FINITE_POSITIVE,
+    Check,
+    SemlocInputError,
+    check_fields,
+    integer,
+)
 from semloc.retrieval.adaptive import HYBRID_RULES
 from semloc.retrieval.methods import SINGLE_METHODS
 from semloc.training.lightning_cli import config_files
@@ -318,18 +324,15 @@ def _seeds(given: Any) -> list[int]:
     return list(given)
 
 
-_AT_LEAST_1 = (lambda v: v >= 1, "an integer >= 1")
-_FINITE_POSITIVE = (lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
-_FINITE_NON_NEGATIVE = (lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
-RANGES: dict[tuple[str, str], tuple[Callable[[Any], bool], str]] = {
-    ("evaluation", "k"): _AT_LEAST_1,
-    ("evaluation", "batch_size"): _AT_LEAST_1,
-    ("evaluation", "gallery_rows"): (lambda v: v >= 0, "an integer >= 0"),
-    ("evaluation", "radius_m"): _FINITE_POSITIVE,
-    ("data", "split_gap_m"): _FINITE_NON_NEGATIVE,
-    ("segmentation", "per_traversal"): _AT_LEAST_1,
-    ("segmentation", "min_classes"): _AT_LEAST_1,
-    ("keypoint", "max_keypoints"): _AT_LEAST_1,
+RANGES: dict[tuple[str, str], Check] = {
+    ("evaluation", "k"): integer(1),
+    ("evaluation", "batch_size"): integer(1),
+    ("evaluation", "gallery_rows"): integer(0),
+    ("evaluation", "radius_m"): FINITE_POSITIVE,
+    ("data", "split_gap_m"): FINITE_NON_NEGATIVE,
+    ("segmentation", "per_traversal"): integer(1),
+    ("segmentation", "min_classes"): integer(1),
+    ("keypoint", "max_keypoints"): integer(1),
     ("keypoint", "ratio"): (lambda v: 0 < v <= 1, "a ratio in (0, 1]"),  # NaN fails too
 }
 """(section, field) -> (test, what it expects): the numeric fields whose value must lie
@@ -339,10 +342,8 @@ allocates, searches or splits with a value it cannot use."""
 
 def _check_ranges(cfg: Mapping[str, Mapping[str, Any]]) -> None:
     """Refuse the first field of :data:`RANGES` out of its range, by its dotted name."""
-    for (section, field), (ok, expected) in RANGES.items():
-        value = cfg[section][field]
-        if not ok(value):
-            raise SemlocInputError(f"{section}.{field}: expected {expected}, got {value!r}")
+    for (section, field), expected in RANGES.items():
+        check_fields(cfg[section], {field: expected}, prefix=f"{section}.")
 
 
 def validate(raw: Mapping, folder: Path) -> dict:

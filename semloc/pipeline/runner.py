@@ -12,7 +12,13 @@ from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.pipeline import cache
 from semloc.pipeline.config import load_config
-from semloc.pipeline.stages import SHARED_STAGES, Context, Stage, stages_for
+from semloc.pipeline.stages import (
+    SHARED_STAGES,
+    Context,
+    Stage,
+    check_training_sections,
+    stages_for,
+)
 from semloc.reporting.seeds_report import write_seeds_report
 from semloc.training.lightning_cli import Interrupted
 
@@ -37,7 +43,8 @@ def run_pipeline(
 ) -> dict[str, dict]:
     """Run (or continue) the pipeline of ``config`` in ``out``; returns each stage's record.
 
-    The config is validated completely before the first stage; the stages of the run
+    The config is validated completely before the first stage (each training stage's fit
+    dry-parsed by LightningCLI too); the stages of the run
     (:func:`~semloc.pipeline.stages.stages_for`) are printed first. A stage whose key (its
     settings and its inputs' records) matches its finished record is skipped;
     ``force`` names stages to rerun (``all`` for every one), and whatever reads from
@@ -47,6 +54,7 @@ def run_pipeline(
     cfg = load_config(config, quick=quick)
     forced = _forced(force, stages_for(cfg))
     out = Path(out)
+    check_training_sections(cfg, out)
     with cache.run_lock(out):
         return _run_stages(cfg, out, forced, {"config": str(config), "quick": quick}, progress)
 

@@ -31,7 +31,7 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.pipeline.config import THESIS_QUERY_COUNTS
-from semloc.pipeline.training import fit
+from semloc.pipeline.training import check_section, fit
 
 Outputs = dict[str, Any]
 
@@ -462,6 +462,27 @@ REUSED_SEGMENTER = {
         _masks,
     ),
 }
+
+
+TRAINING_SECTIONS = {
+    "teacher": ("segmentation", "teacher"),
+    "retrain": ("segmentation", "retrain"),
+    "ld_netvlad": ("netvlad", "ld"),
+    "sd_netvlad": ("netvlad", "sd"),
+    "fusion": ("fusion",),
+}
+"""The stages that are a ``semloc fit``, with the config section they fit."""
+
+
+def check_training_sections(cfg: dict, out: Path) -> None:
+    """Dry-parse the fit of every training stage of the run (:func:`check_section`), so a
+    bad key or type in a fit config or its overrides stops the run before its first
+    stage, in one line naming the section (``netvlad.ld``) and the field."""
+    for stage in stages_for(cfg):
+        path = TRAINING_SECTIONS.get(stage.name)
+        if path is not None:
+            section = cfg[path[0]] if len(path) == 1 else cfg[path[0]][path[1]]
+            check_section(".".join(path), section, out / "data")
 
 
 def stages_for(cfg: dict) -> tuple[Stage, ...]:

@@ -9,7 +9,6 @@ own ``overrides``, all as LightningCLI's dotted arguments.
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -50,36 +49,54 @@ def best_checkpoint(folder: Path) -> Path:
     return last
 
 
-def fit(section: Mapping[str, Any], folder: Path, overrides: Mapping[str, Any]) -> Path:
-    """``semloc fit`` of ``section["config"]`` (each file a ``--config``, later ones winning)
-    with its overrides and ``overrides``; resumes from the stage's ``last.ckpt`` when one
-    exists. Returns the best checkpoint."""
+def fit_arguments(
+    section: Mapping[str, Any], folder: Path, overrides: Mapping[str, Any]
+) -> list[str]:
+    """The ``semloc fit`` command line of a training section run in ``folder``: each of
+    ``section["config"]`` a ``--config`` (later ones winning), then the section's
+    overrides, ``overrides`` and the log/checkpoint placement as dotted arguments."""
     placement = {
         "trainer": {
             "default_root_dir": str(folder),
             "logger": {"init_args": {"save_dir": str(folder), "name": LOG_NAME, "version": 0}},
         }
     }
-    config = section["config"]
-    configs = [config] if isinstance(config, str) else list(config)
     extra = [
         *dotted_arguments(section["overrides"]),
         *dotted_arguments(overrides),
         *dotted_arguments(placement),
     ]
+    return ["fit", *(arg for path in _configs(section) for arg in ("--config", path)), *extra]
+
+
+def _configs(section: Mapping[str, Any]) -> list[str]:
+    config = section["config"]
+    return [config] if isinstance(config, str) else list(config)
+
+
+def check_section(name: str, section: Mapping[str, Any], folder: Path) -> None:
+    """Parse the fit of training section ``name`` as its stage will run it (LightningCLI's
+    own checks of every key and type, nothing built); one line naming ``name`` and the
+    field otherwise. ``folder`` stands for the data folder the stage will set."""
+    from semloc.training.checked_cli import check_arguments
+    from semloc.training.lightning_cli import expand_config_arguments
+
+    args = fit_arguments(section, folder, {"data": {"root": str(folder)}})
+    try:
+        check_arguments(expand_config_arguments(args))
+    except SemlocInputError as exc:
+        raise SemlocInputError(f"{name} ({' + '.join(_configs(section))}): {exc}") from None
+
+
+def fit(section: Mapping[str, Any], folder: Path, overrides: Mapping[str, Any]) -> Path:
+    """``semloc fit`` of ``section`` (:func:`fit_arguments`) with ``overrides``; resumes
+    from the stage's ``last.ckpt`` when one exists. Returns the best checkpoint."""
+    args = fit_arguments(section, folder, overrides)
     last = checkpoint_dir(folder) / "last.ckpt"
     if last.is_file():
-        extra.append(f"--ckpt_path={last}")
-    args = ["fit", *(arg for path in configs for arg in ("--config", path)), *extra]
-    argv, sys.argv = sys.argv, sys.argv[:1]  # LightningCLI reads args only, not `semloc pipeline`
+        args.append(f"--ckpt_path={last}")
     try:
         run_lightning_cli(args)
-    except SystemExit as exc:  # LightningCLI exits on bad arguments
-        if exc.code not in (0, None):
-            raise SemlocInputError(
-                f"{' + '.join(configs)}: semloc fit stopped with exit code {exc.code} "
-                f"(arguments: {' '.join(extra)})"
-            ) from None
-    finally:
-        sys.argv = argv
+    except SemlocInputError as exc:
+        raise SemlocInputError(f"{' + '.join(_configs(section))}: {exc}") from None
     return best_checkpoint(folder)

@@ -27,7 +27,7 @@ squared) distances. Kinds (docs/architecture.md, "Descriptor store"):
 faster. Distances are then those of the projected vectors.
 
 :meth:`DescriptorIndex.save` writes a folder atomically: ``index.faiss``
-(``faiss.write_index``), ``index.json`` (kind, params, dims, count and the store's model
+(``faiss.serialize_index``), ``index.json`` (kind, params, dims, count and the store's model
 id/hash, modality, traversal, paths) and, with PCA, ``pca.npz``.
 """
 
@@ -175,7 +175,9 @@ class DescriptorIndex:
         or an empty one is replaced, anything else refused (:func:`semloc.io.guard_output`);
         several writers of one folder at once each succeed, the last one's index stays."""
         with atomic_dir(guard_output(folder, SIDECAR_FILE, INDEX_FOLDER)) as tmp:
-            faiss.write_index(self.index, str(tmp / INDEX_FILE))
+            # serialised here and written by Python, so a full disk is an OSError, not a
+            # faiss RuntimeError
+            (tmp / INDEX_FILE).write_bytes(faiss.serialize_index(self.index).tobytes())
             if self.pca is not None:
                 state = {name: t.numpy() for name, t in self.pca.state_dict().items()}
                 np.savez(tmp / PCA_FILE, **state)

@@ -9,7 +9,9 @@ reported as ``n_without_positive``).
 
 Ranked retrieval results are ``(m, k)`` arrays of database row indices, one row
 per query, best first (see :class:`semloc.retrieval.search.SearchResult`); negative
-entries (faiss's "no result") never count as a hit.
+entries (faiss's "no result") never count as a hit. The same Recall@N as a torchmetrics
+``Metric``, accumulated over batches, is :class:`semloc.retrieval.recall_metric.RecallAtN`
+(its own module, so that this one imports neither torch nor torchmetrics).
 """
 
 from __future__ import annotations
@@ -17,10 +19,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 import numpy as np
-import torch
 from numpy.typing import ArrayLike
-from torch import Tensor
-from torchmetrics import Metric
 
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
@@ -98,15 +97,17 @@ def _as_ranked(ranked: ArrayLike) -> np.ndarray:
     return arr
 
 
-def _sorted_ns(ns: Iterable[int]) -> list[int]:
+def sorted_ns(ns: Iterable[int]) -> list[int]:
+    """The distinct Ns of Recall@N, ascending; refused unless every N >= 1."""
     ns = sorted({int(n) for n in ns})
     if not ns or ns[0] < 1:
         raise SemlocInputError(f"Recall@N needs at least one N >= 1, got {ns}")
     return ns
 
 
-def _check_ns(ns: Iterable[int], k: int) -> list[int]:
-    ns = _sorted_ns(ns)
+def check_ns(ns: Iterable[int], k: int) -> list[int]:
+    """:func:`sorted_ns`, refused when the largest N exceeds the ``k`` images retrieved."""
+    ns = sorted_ns(ns)
     if ns[-1] > k:
         raise SemlocInputError(f"Recall@{ns[-1]} needs at least N retrieved images, only k = {k}")
     return ns
@@ -116,7 +117,7 @@ def _recall_from_hits(hits: np.ndarray, ns: Iterable[int] | None) -> dict[int, f
     if len(hits) == 0:
         raise SemlocInputError("Recall@N of zero queries is undefined")
     k = hits.shape[1]
-    ns = _check_ns(range(1, min(MAX_DEFAULT_N, k) + 1) if ns is None else ns, k)
+    ns = check_ns(range(1, min(MAX_DEFAULT_N, k) + 1) if ns is None else ns, k)
     first_hit = np.where(hits.any(axis=1), hits.argmax(axis=1), hits.shape[1])
     return {n: float(np.mean(first_hit < n)) for n in ns}
 
@@ -229,70 +230,3 @@ def evaluate(
             hits[rows], has_positive[rows], sub_errors, ns, ds
         )
     return result
-
-
-# ------------------------------------------------------------------ torchmetrics Metric
-class RecallAtN(Metric):
-    """Recall@N (thesis Section 4.1) accumulated over batches; DDP-safe (summed states).
-
-    ``update(ranked, is_positive, has_positive=None)`` takes, for a batch of b queries,
-    the ``(b, k)`` retrieved database indices (negative = no result, never a hit), the
-    ``(b, k)`` bool mask ``is_positive[i, j]`` (the j-th retrieved image is a positive of
-    query i, e.g. from :func:`is_positive_matrix`) and optionally ``(b,)``
-    ``has_positive`` (query i has any positive in the database). Queries without a
-    positive count as failures, exactly as :func:`recall_at_n`.
-
-    ``compute()`` returns ``{"recall@N": tensor}`` for each N, plus
-    ``"n_without_positive"`` when ``has_positive`` was given for every query.
-    """
-
-    is_differentiable = False
-    higher_is_better = True
-    full_state_update = False
-    hits: Tensor  # states (add_state)
-    total: Tensor
-    flagged: Tensor
-    without_positive: Tensor
-
-    def __init__(self, ns: Sequence[int] = (1, 5, 10), **kwargs) -> None:
-        super().__init__(**kwargs)
-        self.ns = _sorted_ns(ns)
-        self.add_state(
-            "hits", default=torch.zeros(len(self.ns), dtype=torch.long), dist_reduce_fx="sum"
-        )
-        self.add_state("total", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
-        self.add_state("flagged", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
-        self.add_state(
-            "without_positive", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum"
-        )
-
-    def update(
-        self, ranked: Tensor, is_positive: Tensor, has_positive: Tensor | None = None
-    ) -> None:
-        """Add a batch; see the class docstring for the arguments."""
-        if ranked.ndim != 2 or is_positive.shape != ranked.shape:
-            raise SemlocInputError(
-                f"RecallAtN: ranked {tuple(ranked.shape)} and is_positive "
-                f"{tuple(is_positive.shape)} must both be (batch, k)"
-            )
-        _check_ns(self.ns, ranked.shape[1])
-        hits = is_positive.bool() & (ranked >= 0)
-        if has_positive is not None:
-            has_positive = has_positive.bool().reshape(-1)
-            if has_positive.shape[0] != ranked.shape[0] or (hits.any(dim=1) & ~has_positive).any():
-                raise SemlocInputError(
-                    "RecallAtN: has_positive must be (batch,) and True wherever a hit is"
-                )
-            self.flagged += has_positive.numel()
-            self.without_positive += (~has_positive).sum()
-        for i, n in enumerate(self.ns):
-            self.hits[i] += hits[:, :n].any(dim=1).sum()
-        self.total += ranked.shape[0]
-
-    def compute(self) -> dict[str, Tensor]:
-        """Recall@N over all queries seen (0 before any update)."""
-        total = self.total.clamp(min=1).float()
-        out = {f"recall@{n}": self.hits[i].float() / total for i, n in enumerate(self.ns)}
-        if self.total > 0 and self.flagged == self.total:
-            out["n_without_positive"] = self.without_positive.clone()
-        return out

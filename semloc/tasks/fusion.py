@@ -22,14 +22,20 @@ from torch import Tensor
 
 from semloc.data.datamodule import GeoDataModule, attached_datamodule
 from semloc.data.descriptor_data import DescriptorDataset
-from semloc.errors import SemlocInputError
+from semloc.errors import Check, SemlocInputError, check_fields, integer, optional
 from semloc.models.fusion import FusionNet
-from semloc.tasks.retrieval_task import RetrievalTask
+from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
 from semloc.training.losses import triplet_ranking_loss
 from semloc.training.mining import HardNegativeMiner, MinedTuple
 
 Variant = Literal["thesis", "compact"]
 VARIANTS = {"thesis": FusionNet.thesis, "compact": FusionNet.compact}
+FUSION_RANGES: dict[str, Check] = {
+    **OPTIMISER_RANGES,
+    **TRIPLET_RANGES,
+    "in_dim": optional(integer(1)),
+}
+"""Checked when the module is built: one line naming the field."""
 
 
 class OfflineTuples:
@@ -130,6 +136,7 @@ class FusionModule(RetrievalTask):
         n_negatives: int = 10,
     ) -> None:
         super().__init__()
+        check_fields(locals(), FUSION_RANGES, prefix="model.init_args.")
         if variant not in VARIANTS:
             raise SemlocInputError(f"variant {variant!r}: expected one of {', '.join(VARIANTS)}")
         self.save_hyperparameters()

@@ -18,7 +18,7 @@ from typing import cast
 import torch
 
 from semloc.data.datamodule import GeoDataModule, attached_datamodule
-from semloc.errors import SemlocInputError
+from semloc.errors import Check, SemlocInputError, check_fields, integer, optional
 from semloc.io import write_with_atomic
 from semloc.models import (
     build_place_recognition_net,
@@ -26,11 +26,24 @@ from semloc.models import (
     kmeans_centroids,
     sample_local_features,
 )
-from semloc.tasks.retrieval_task import RetrievalTask
+from semloc.models.netvlad import MAX_CLUSTERS
+from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
 from semloc.training.losses import triplet_ranking_loss
 from semloc.training.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
 
 MINER_KEY = "semloc_miner"
+PLACE_RECOGNITION_RANGES: dict[str, Check] = {
+    **OPTIMISER_RANGES,
+    **TRIPLET_RANGES,
+    "num_clusters": integer(1, MAX_CLUSTERS),
+    "cache_refresh": integer(1),
+    "candidate_pool": optional(integer(1)),
+    "centroid_images": integer(1),
+    "centroid_features_per_image": integer(1),
+    "pca_dim": optional(integer(1)),
+}
+"""Checked when the module is built, so that a bad value is one line naming the field
+(``-1`` clusters would be a tensor error, ``1e9`` a 384 GB allocation)."""
 
 
 class PlaceRecognitionModule(RetrievalTask):
@@ -84,6 +97,7 @@ class PlaceRecognitionModule(RetrievalTask):
         pca_whiten: bool = True,
     ) -> None:
         super().__init__()
+        check_fields(locals(), PLACE_RECOGNITION_RANGES, prefix="model.init_args.")
         self.save_hyperparameters()
         self.net = build_place_recognition_net(
             backbone, pretrained, trainable_from, num_clusters, pca_dim, pca_whiten

@@ -16,6 +16,22 @@ import torch
 from lightning.fabric.utilities.data import AttributeDict
 
 from semloc.data.datamodule import RETRIEVAL_ROLES, attached_datamodule
+from semloc.errors import FINITE_NON_NEGATIVE, FINITE_POSITIVE, Check, integer, number
+
+OPTIMISER_RANGES: dict[str, Check] = {
+    "lr": FINITE_POSITIVE,
+    "weight_decay": FINITE_NON_NEGATIVE,
+    "momentum": number(0, 0.999),
+}
+"""The optimiser hyper-parameters every task has, with the values that can train."""
+
+TRIPLET_RANGES: dict[str, Check] = {
+    "margin": FINITE_POSITIVE,
+    "tns_m": FINITE_POSITIVE,
+    "positive_radius_m": FINITE_POSITIVE,
+    "n_negatives": integer(1),
+}
+"""The triplet ranking loss's hyper-parameters (the NetVLAD and fusion tasks)."""
 
 
 class RetrievalTask(L.LightningModule):

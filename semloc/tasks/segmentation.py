@@ -33,15 +33,32 @@ from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardInd
 from semloc.data.datamodule import LABELLED
 from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
-from semloc.errors import SemlocInputError, require_file
+from semloc.errors import (
+    Check,
+    SemlocInputError,
+    check_fields,
+    integer,
+    list_of,
+    one_of,
+    require_file,
+)
 from semloc.models.checkpoint import read_checkpoint
 from semloc.models.segmentation import build_deeplabv3plus
 from semloc.reporting.panels import segmentation_panel
-from semloc.tasks.retrieval_task import RetrievalTask
+from semloc.tasks.retrieval_task import OPTIMISER_RANGES, RetrievalTask
 
 Optimizer = Literal["adamw", "sgd"]
 Schedule = Literal["poly", "cosine"]
 EVAL_SPLITS = ("val", "test")
+SEGMENTATION_RANGES: dict[str, Check] = {
+    **OPTIMISER_RANGES,
+    "num_classes": integer(2, 256),  # label maps are uint8
+    "descriptor_grids": list_of(integer(1)),
+    "log_images": integer(0),
+    "encoder_depth": one_of(3, 4, 5),
+    "decoder_channels": integer(1),
+}
+"""Checked when the module is built: one line naming the field, not a tensor error."""
 
 
 def _metrics(num_classes: int) -> MetricCollection:
@@ -130,6 +147,7 @@ class SegmentationModule(RetrievalTask):
         init_checkpoint: str | None = None,
     ) -> None:
         super().__init__()
+        check_fields(locals(), SEGMENTATION_RANGES, prefix="model.init_args.")
         if optimizer not in ("adamw", "sgd"):
             raise SemlocInputError(f"optimizer must be adamw or sgd, got {optimizer!r}")
         if lr_schedule not in ("poly", "cosine"):

@@ -69,9 +69,7 @@ def _read_config(path: Path) -> Any:
         return get_loader("yaml")(path.read_text())
     except yaml.YAMLError as exc:
         detail = " ".join(str(exc).split())
-        raise SemlocInputError(
-            f"{path}: {BASE_KEY}: cannot be read, not valid YAML ({detail})"
-        ) from None
+        raise SemlocInputError(f"{path}: cannot be read, not valid YAML ({detail})") from None
 
 
 def _base_paths(path: Path, content: dict) -> list[Path]:
@@ -154,18 +152,18 @@ def _as_string(content: dict) -> str:
 def run_lightning_cli(argv: Sequence[str] | None) -> None:
     """Run LightningCLI with any task (``model.class_path``) and the shared
     :class:`~semloc.data.datamodule.GeoDataModule`; ``argv`` None reads the command line.
-    Configs with a ``base`` are expanded first (:func:`expand_config_arguments`).
+    Configs with a ``base`` are expanded first (:func:`expand_config_arguments`). A bad
+    key, type or value is one :class:`SemlocInputError` line naming the field
+    (:class:`~semloc.training.checked_cli.CheckedCLI`); ``--help`` prints the usage.
 
     Every trainer gets an :class:`~semloc.callbacks.interrupt.InterruptCheckpoint` (a
     persistent callback, whatever the config's ``trainer.callbacks``): a SIGTERM or
     SIGINT while a fit trains raises :class:`Interrupted` once the batch is done and
     ``last.ckpt`` saved, never a normal return."""
-    import lightning as L
-    from lightning.pytorch.cli import LightningCLI
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from semloc.callbacks.interrupt import InterruptCheckpoint
-    from semloc.data.datamodule import GeoDataModule
+    from semloc.training.checked_cli import cli
 
     command_line = sys.argv
     args = None if argv is None else expand_config_arguments(argv)
@@ -173,14 +171,10 @@ def run_lightning_cli(argv: Sequence[str] | None) -> None:
         sys.argv = [command_line[0], *expand_config_arguments(command_line[1:])]
     stopper = InterruptCheckpoint()
     try:
-        LightningCLI(
-            L.LightningModule,
-            GeoDataModule,
-            subclass_mode_model=True,
-            auto_configure_optimizers=False,
+        cli(
+            args,
             save_config_kwargs={"overwrite": True},
             trainer_defaults={"callbacks": [stopper]},
-            args=args,
         )
     except SIGTERMException:  # a SystemExit without code: Lightning's stop, not an exit 0
         raise stopper.interrupted() from None

@@ -14,8 +14,7 @@ Names are imported on first use, so that ``import semloc.zoo`` (and the CLI) sta
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from semloc import lazy_attributes
 
 _EXPORTS = {
     "load": "semloc.zoo.model",
@@ -29,7 +28,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'semloc.zoo' has no attribute {name!r}")
-    return getattr(importlib.import_module(_EXPORTS[name]), name)
+__getattr__ = lazy_attributes(__name__, _EXPORTS)

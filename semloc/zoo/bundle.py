@@ -1,11 +1,18 @@
 """Zoo bundles on disk: written atomically, pinned by ``SHA256SUMS``, read without running code.
 
-A bundle is a folder (docs/architecture.md, "Zoo bundle"). Its ``SHA256SUMS`` lists every other
-file in the ``sha256sum`` format (``<hex>  <relative path>``), so ``sha256sum -c
-SHA256SUMS`` checks it too. :func:`verify_bundle` runs before anything of a bundle is
-read: a changed, truncated or missing file is refused with a
-:class:`~semloc.errors.SemlocInputError` naming it. A model card pins the bundle as
-a whole by the sha256 of its ``SHA256SUMS`` (:func:`bundle_digest`).
+A bundle is a folder (docs/architecture.md, "Zoo bundle") of plain files and folders. Its
+``SHA256SUMS`` lists every other file in the ``sha256sum`` format (``<hex>  <relative
+path>``), so ``sha256sum -c SHA256SUMS`` checks it too. :func:`verify_bundle` runs before
+anything of a bundle is read: a symbolic link or special file anywhere below the root, a
+file that ``SHA256SUMS`` does not list, and a changed, truncated or missing file are each
+refused with a :class:`~semloc.errors.SemlocInputError` naming the path, so that every byte
+a bundle's loader reads lies inside the bundle and is checksummed. A nested bundle (the
+model bundles of a localizer) is listed by the enclosing ``SHA256SUMS`` too, its own
+``SHA256SUMS`` included. A model card pins the bundle as a whole by the sha256 of its
+``SHA256SUMS`` (:func:`bundle_digest`).
+
+The descriptions a loader reads (``model.yaml``, ``localizer.yaml``) are checked field by
+field with :func:`semloc.errors.check_fields` before anything is built from them.
 
 Only data formats are read (safetensors, ``yaml.safe_load``, JSON, ``.npy`` without
 pickles, faiss indexes, PNG/JPEG), never pickles or code.
@@ -23,10 +30,11 @@ from typing import Any
 
 import yaml
 
-from semloc.errors import SemlocInputError
+from semloc.errors import Check, SemlocInputError
 from semloc.io import atomic_dir, read_mapping, write_text_atomic
 
 SUMS_FILE = "SHA256SUMS"
+_SHA256_HEX = frozenset("0123456789abcdef")
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -35,12 +43,47 @@ def sha256_file(path: str | os.PathLike) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
+def is_sha256(text: object) -> bool:
+    """Whether ``text`` is a lowercase hex sha256 digest, as ``sha256sum`` writes it."""
+    return isinstance(text, str) and len(text) == 64 and set(text) <= _SHA256_HEX
+
+
+def bundle_files(folder: Path) -> set[str]:
+    """Relative POSIX paths of the files below ``folder``, found from directory entries alone.
+
+    Nothing is opened or followed: a symbolic link anywhere below the root (to a file or a
+    folder) and anything but a regular file or folder (a fifo, a device) are refused, so
+    that no path of the bundle can lead outside it or block a reader.
+    """
+    found: set[str] = set()
+    pending = [folder]
+    while pending:
+        current = pending.pop()
+        try:
+            entries = sorted(os.scandir(current), key=lambda e: e.name)
+        except OSError as exc:
+            reason = exc.strerror
+            raise SemlocInputError(f"{current}: unreadable bundle folder ({reason})") from None
+        for entry in entries:
+            path = Path(entry.path)
+            if entry.is_symlink():
+                raise SemlocInputError(
+                    f"{path}: symbolic link (to {os.readlink(path)!r}) inside the bundle; a bundle "
+                    "holds plain files only, so that nothing outside it is ever read"
+                )
+            if entry.is_dir(follow_symlinks=False):
+                pending.append(path)
+            elif entry.is_file(follow_symlinks=False):
+                found.add(path.relative_to(folder).as_posix())
+            else:
+                raise SemlocInputError(f"{path}: neither a regular file nor a folder; not a bundle")
+    return found
+
+
 def write_checksums(folder: Path) -> None:
     """Write ``folder/SHA256SUMS`` over every other file below ``folder``, sorted by path."""
-    files = sorted(
-        p for p in folder.rglob("*") if p.is_file() and p.relative_to(folder) != Path(SUMS_FILE)
-    )
-    lines = [f"{sha256_file(p)}  {p.relative_to(folder).as_posix()}\n" for p in files]
+    files = sorted(bundle_files(folder) - {SUMS_FILE})
+    lines = [f"{sha256_file(folder / name)}  {name}\n" for name in files]
     write_text_atomic(folder / SUMS_FILE, "".join(lines))
 
 
@@ -53,30 +96,39 @@ def read_checksums(folder: Path) -> dict[str, str]:
     for number, line in enumerate(sums.read_text(encoding="utf-8").splitlines(), 1):
         digest, sep, name = line.partition("  ")
         rel = PurePosixPath(name)
-        valid = len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)
-        if not sep or not valid or rel.is_absolute() or ".." in rel.parts or not name:
+        if not sep or not is_sha256(digest) or rel.is_absolute() or ".." in rel.parts or not name:
             raise SemlocInputError(f"{sums}: line {number} is not '<sha256>  <relative path>'")
-        entries[name] = digest
+        entries[rel.as_posix()] = digest
     return entries
 
 
 def verify_bundle(folder: str | os.PathLike, required: Iterable[str] = ()) -> dict[str, str]:
-    """Check every file listed in ``SHA256SUMS`` before the bundle is used.
+    """Check the whole bundle before any of it is used.
 
-    ``required`` names files the caller will read: each must be listed, so that no
-    unchecked file is ever read. Raises :class:`SemlocInputError` naming the first
-    missing, changed or truncated file. Returns the checksums.
+    In this order: no symbolic link or special file below the root
+    (:func:`bundle_files`, before any file is read); every file below the root listed in
+    ``SHA256SUMS`` (a stray file is refused, not ignored); ``required``, the files the
+    caller will read, listed too, so that no unchecked file is ever read; every listed
+    file present with its checksum. Raises :class:`SemlocInputError` naming the first
+    offending path. Returns the checksums.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise SemlocInputError(f"{folder}: zoo bundle not found (expected a folder)")
+    files = bundle_files(folder)
     sums = read_checksums(folder)
+    strays = sorted(files - set(sums) - {SUMS_FILE})
+    if strays:
+        raise SemlocInputError(
+            f"{folder / strays[0]}: not listed in {folder / SUMS_FILE}; a bundle holds only the "
+            "files it lists (remove the file or re-export the bundle)"
+        )
     unlisted = [name for name in required if name not in sums]
     if unlisted:
         raise SemlocInputError(f"{folder / SUMS_FILE}: does not list {', '.join(unlisted)}")
     for name, digest in sums.items():
         path = folder / name
-        if not path.is_file():
+        if name not in files:
             raise SemlocInputError(f"{path}: missing from the bundle (listed in {SUMS_FILE})")
         if sha256_file(path) != digest:
             raise SemlocInputError(
@@ -129,3 +181,6 @@ def read_yaml(path: Path, what: str, required: Iterable[str] = ()) -> dict[str, 
     """A YAML mapping with the ``required`` keys, read with ``yaml.safe_load`` (which builds
     no objects), or a one-line error naming ``path``."""
     return read_mapping(path, what, required, yaml.safe_load, (yaml.YAMLError,), "YAML")
+
+
+SHA256: Check = (is_sha256, "a lowercase hex sha256 digest")

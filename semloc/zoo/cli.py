@@ -69,11 +69,11 @@ def _cmd_localize(args: argparse.Namespace) -> None:
     if args.viz:
         guard_output_file(args.viz, VIZ_SUFFIXES, "--viz (a figure)")
     localizer = Localizer.load(args.bundle)
-    queries = [image_arrays(path, "rgb")[0] for path in args.images]
-    results = localizer.localize_many(queries, k=args.k)
+    results = localizer.localize_many(args.images, k=args.k)  # read batch by batch
     if args.viz:
         from semloc.zoo.viz import draw_localizations
 
+        queries = [image_arrays(path, "rgb")[0] for path in args.images]  # the figure's
         names = [Path(p).name for p in args.images]
         draw_localizations(localizer, queries, results, names, args.viz)
     if args.json:

@@ -11,7 +11,9 @@ Eq. 3.6 normalises each method's distances over *all* queries. A single online q
 has no such population, so the bundle keeps the validation queries' top-``K`` lists of
 both methods (the same lists ``W`` was chosen on) as the reference population: each
 query is fused together with them and its own row is kept. A query's result therefore
-never depends on the other images localized in the same call.
+never depends on the other images localized in the same call. Many images are read,
+described and searched :data:`BATCH_SIZE` at a time, so memory does not grow with their
+number.
 
 Layout of a localizer bundle (written atomically)::
 
@@ -30,7 +32,7 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -40,10 +42,22 @@ from PIL import Image
 from torch import Tensor
 
 from semloc import __version__
+from semloc.data.images import load_rgb
 from semloc.data.palette import colorize
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
-from semloc.errors import SemlocInputError
+from semloc.errors import (
+    IMAGE_SIDES,
+    TEXT,
+    Check,
+    SemlocInputError,
+    check_fields,
+    field_value,
+    integer,
+    list_of,
+    number,
+    one_of,
+)
 from semloc.io import write_json_atomic, write_with_atomic
 from semloc.retrieval.adaptive import AdaptiveFusion, fit_adaptive
 from semloc.retrieval.hybrid import fuse, select_w
@@ -54,7 +68,7 @@ from semloc.retrieval.search import SearchResult
 from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bundle
 from semloc.zoo.cards import resolve_bundle
 from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
-from semloc.zoo.preprocess import ImageInput, image_arrays
+from semloc.zoo.preprocess import ImageInput, image_arrays, image_chunks
 
 LOCALIZER_FORMAT = "semloc-zoo-localizer/1"
 LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
@@ -65,7 +79,8 @@ LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
 SPEC_KEYS = ("format", "name", "models", "fusion", "map")
 METHODS = ("ld", "sd")
 THUMB_COLUMNS = 32
-_BATCH = 32
+BATCH_SIZE = 32
+"""Images read and described at a time (the map when exporting, the queries when localizing)."""
 
 
 @dataclass(frozen=True)
@@ -109,17 +124,14 @@ class Localization:
 
 
 # ------------------------------------------------------------------------- describing
-def describe_queries(
-    segmenter: ZooModel,
+def _describe_batch(
+    segmenter: SegmentationModel,
     ld: ZooModel,
     sd: ZooModel,
     images: ImageInput,
-    fusion: ZooModel | None = None,
+    fusion: ZooModel | None,
 ) -> dict[str, np.ndarray]:
-    """``{"ld", "sd"[, "fused"]}`` descriptors ``(B, D)`` of images: LD on the photographs,
-    SD on their colour-coded segmentations, the fusion network on ``[SD || LD]``."""
-    if not isinstance(segmenter, SegmentationModel):
-        raise SemlocInputError(f"{segmenter.path}: not a segmentation bundle")
+    """The descriptors of one batch of images (see :func:`describe_queries`)."""
     photos = images if isinstance(images, Tensor) else image_arrays(images, "rgb")
     masks = [colorize(labels) for labels in segmenter.segment(photos)]
     out = {"ld": ld.describe(photos).numpy(), "sd": sd.describe(masks).numpy()}
@@ -128,12 +140,52 @@ def describe_queries(
     return out
 
 
-def _inside(folder: Path, relative: str, where: Path) -> Path:
+def describe_queries(
+    segmenter: ZooModel,
+    ld: ZooModel,
+    sd: ZooModel,
+    images: ImageInput | Iterable[ImageInput],
+    fusion: ZooModel | None = None,
+    batch_size: int = BATCH_SIZE,
+) -> dict[str, np.ndarray]:
+    """``{"ld", "sd"[, "fused"]}`` descriptors ``(B, D)`` of images: LD on the photographs,
+    SD on their colour-coded segmentations, the fusion network on ``[SD || LD]``.
+
+    The images (any iterable of them, a generator of paths too) are read, segmented and
+    described ``batch_size`` at a time (:func:`~semloc.zoo.preprocess.image_chunks`): only
+    the descriptors of all of them are held together.
+    """
+    if not isinstance(segmenter, SegmentationModel):
+        raise SemlocInputError(f"{segmenter.path}: not a segmentation bundle")
+    chunks = [
+        _describe_batch(segmenter, ld, sd, batch, fusion)
+        for batch in image_chunks(images, batch_size)
+    ]
+    return {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
+
+
+def _inside(folder: Path, relative: object, where: Path) -> Path:
     """``folder / relative``, refused when the path given in ``where`` leaves the bundle."""
     rel = PurePosixPath(str(relative))
-    if rel.is_absolute() or ".." in rel.parts:
-        raise SemlocInputError(f"{where}: path {relative!r} must stay inside the bundle")
+    if not isinstance(relative, str) or not relative or rel.is_absolute() or ".." in rel.parts:
+        raise SemlocInputError(f"{where}: path {relative!r} must be a path inside the bundle")
     return folder / rel
+
+
+def spec_checks(spec: dict[str, Any]) -> dict[str, Check]:
+    """The field checks of a ``localizer.yaml`` (dotted name -> check): the fusion method,
+    list length ``K`` >= 1 (at most the map's rows, checked once the map is read), Eq. 3.6
+    weight ``W`` in [0, 1] for decision-level fusion, thumbnail size."""
+    checks: dict[str, Check] = {
+        "name": TEXT,
+        "fusion.method": one_of("decision", "feature"),
+        "fusion.k": integer(1),
+        "map.thumbnails.file": TEXT,
+        "map.thumbnails.size": list_of(integer(1, IMAGE_SIDES[1]), 2),
+    }
+    if field_value(spec, "fusion.method") == "decision":
+        checks["fusion.w"] = number(0, 1)
+    return checks
 
 
 def _check_index(index: DescriptorIndex, model: ZooModel, where: Path) -> None:
@@ -175,6 +227,7 @@ class Localizer:
         spec = read_yaml(where, "localizer description", SPEC_KEYS)
         if spec["format"] != LOCALIZER_FORMAT:
             raise SemlocInputError(f"{where}: format {spec['format']!r}, not {LOCALIZER_FORMAT!r}")
+        check_fields(spec, spec_checks(spec), where)
         feature = spec["fusion"].get("method") == "feature"
         roles = {"segmentation", *METHODS} | ({"fusion"} if feature else set())
         methods = set(METHODS) | ({"fused"} if feature else set())
@@ -195,6 +248,7 @@ class Localizer:
             model = models["fusion" if method == "fused" else method]
             _check_index(indexes[method], model, index_dir)
         table = GeoImageTable.load(_inside(folder, spec["map"]["table"], where), check_files=False)
+        check_fields(spec, {"fusion.k": integer(1, len(table))}, where)
         for method, index in indexes.items():
             if index.meta["paths"] != table.paths():
                 raise SemlocInputError(f"{where}: the {method} index rows are not the map's rows")
@@ -204,10 +258,15 @@ class Localizer:
         return cls(folder, spec, models, indexes, table, reference)
 
     # ---------------------------------------------------------------- inference
-    def describe(self, images: ImageInput) -> dict[str, np.ndarray]:
-        """The query descriptors of every method (see :func:`describe_queries`)."""
+    def describe(
+        self, images: ImageInput | Iterable[ImageInput], batch_size: int = BATCH_SIZE
+    ) -> dict[str, np.ndarray]:
+        """The query descriptors of every method, ``batch_size`` images at a time (see
+        :func:`describe_queries`)."""
         m = self.models
-        return describe_queries(m["segmentation"], m["ld"], m["sd"], images, m.get("fusion"))
+        return describe_queries(
+            m["segmentation"], m["ld"], m["sd"], images, m.get("fusion"), batch_size
+        )
 
     def search(self, descriptors: dict[str, np.ndarray]) -> dict[str, SearchResult]:
         """Top-``K`` lists of each method and the fused list, one row per query."""
@@ -250,11 +309,17 @@ class Localizer:
             for j, d in zip(result.indices[row, :k], result.distances[row, :k], strict=True)
         ]
 
-    def localize_many(self, images: ImageInput, k: int = 5) -> list[Localization]:
-        """One :class:`Localization` per image, with its top ``k`` (<= ``K``) fused matches."""
+    def localize_many(
+        self, images: ImageInput | Iterable[ImageInput], k: int = 5, batch_size: int = BATCH_SIZE
+    ) -> list[Localization]:
+        """One :class:`Localization` per image, with its top ``k`` (<= ``K``) fused matches.
+
+        The images are read and described ``batch_size`` at a time, so that localizing
+        many of them holds one batch of images in memory, not all of them.
+        """
         if not 1 <= k <= self.k:
             raise SemlocInputError(f"k={k} must be between 1 and the bundle's list length {self.k}")
-        found = self.search(self.describe(images))
+        found = self.search(self.describe(images, batch_size))
         names = LOCALIZER_LISTS | {"fused": self.fused_name}
         out = []
         for row in range(len(found["fused"].indices)):
@@ -282,7 +347,7 @@ class Localizer:
         """The ``(h, w, 3)`` thumbnail of map row ``index`` (for drawing matches)."""
         if self._thumbnails is None:
             path = _inside(self.folder, self.spec["map"]["thumbnails"]["file"], self.folder)
-            self._thumbnails = np.asarray(Image.open(path).convert("RGB"))
+            self._thumbnails = load_rgb(path)
         h, w = self.spec["map"]["thumbnails"]["size"]
         r, c = divmod(index, THUMB_COLUMNS)
         return self._thumbnails[r * h : (r + 1) * h, c * w : (c + 1) * w]
@@ -313,17 +378,9 @@ def _read_reference(path: Path) -> dict[str, SearchResult]:
 def _describe_table(models: dict[str, ZooModel], table: GeoImageTable) -> dict[str, np.ndarray]:
     """Descriptors of every row of ``table`` (images read from its folder), batch by batch."""
     paths = [table.resolve(p) for p in table.paths()]
-    chunks = [
-        describe_queries(
-            models["segmentation"],
-            models["ld"],
-            models["sd"],
-            paths[i : i + _BATCH],
-            models.get("fusion"),
-        )
-        for i in range(0, len(paths), _BATCH)
-    ]
-    return {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
+    return describe_queries(
+        models["segmentation"], models["ld"], models["sd"], paths, models.get("fusion")
+    )
 
 
 def _write_map(
@@ -350,8 +407,6 @@ def _write_map(
 
 def _write_thumbnails(table: GeoImageTable, target: Path, height: int) -> list[int]:
     """A JPEG atlas of the map images, ``THUMB_COLUMNS`` per row; returns the (h, w) size."""
-    from semloc.data.images import load_rgb
-
     first = load_rgb(table.resolve(table.paths()[0]))
     size = (height, max(1, round(height * first.shape[1] / first.shape[0])))
     rows = -(-len(table) // THUMB_COLUMNS)

@@ -6,6 +6,11 @@ returns descriptors, with the preprocessing the network was trained with. A
 segmentation bundle gives a :class:`SegmentationModel`, which also segments. No
 Lightning, no pickle: the network class comes from the allow-list of
 :mod:`semloc.zoo.architectures`, the weights from safetensors.
+
+Every value of ``model.yaml`` that sizes or shapes something is checked by type and range
+(:func:`spec_checks`) before the network is built, and the declared descriptor dimension
+against what the loaded network outputs, so that a garbled or hostile description is
+refused in one line instead of allocating without bound or describing wrongly.
 """
 
 from __future__ import annotations
@@ -19,11 +24,24 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
-from semloc.errors import SemlocInputError
+from semloc.descriptors.handcrafted import ALLOWED_GRIDS, class_ratio_pyramid_soft
+from semloc.errors import (
+    BOOLEAN,
+    IMAGE_SIZE,
+    TEXT,
+    Check,
+    SemlocInputError,
+    check_fields,
+    integer,
+    list_of,
+    number,
+    one_of,
+    optional,
+)
 from semloc.models.inference import evaluation_mode
+from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.zoo.architectures import ARCHITECTURES, build_network
-from semloc.zoo.bundle import read_yaml, verify_bundle
+from semloc.zoo.bundle import SHA256, read_yaml, verify_bundle
 from semloc.zoo.cards import resolve_bundle
 from semloc.zoo.preprocess import ImageInput, image_arrays, image_batch, vector_batch
 
@@ -31,6 +49,41 @@ MODEL_FORMAT = "semloc-zoo-model/1"
 MODEL_FILE, WEIGHTS_FILE = "model.yaml", "weights.safetensors"
 METRICS_FILE, TRAINING_FILE, ONNX_FILE = "metrics.json", "training.yaml", "model.onnx"
 SPEC_KEYS = ("format", "name", "task", "class", "architecture", "input", "descriptor", "weights")
+
+MAX_CLASSES = 256
+"""Most segmentation classes: label maps are uint8."""
+MAX_WIDTH = 4096
+"""Most channels of a convolution or decoder, and the largest kernel or pool size."""
+MAX_DIM = 1 << 20
+"""Longest vector a network argument may size: fusion input and output, hidden layer, PCA."""
+
+_PAIR = list_of(integer(1, MAX_WIDTH), 2)
+ARCHITECTURE_CHECKS: dict[str, dict[str, Check]] = {
+    "PlaceRecognitionNet": {
+        "backbone": TEXT,
+        "num_clusters": integer(1, MAX_CLUSTERS),
+        "normalize_input": BOOLEAN,
+        "pca_dim": optional(integer(1, MAX_DIM)),
+        "pca_whiten": BOOLEAN,
+    },
+    "SegmentationNet": {
+        "encoder": TEXT,
+        "num_classes": integer(1, MAX_CLASSES),
+        "encoder_depth": one_of(3, 4, 5),
+        "decoder_channels": integer(1, MAX_WIDTH),
+    },
+    "FusionNet": {
+        "in_dim": integer(1, MAX_DIM),
+        "conv1": _PAIR,
+        "pool": _PAIR,
+        "conv2": _PAIR,
+        "dropout": number(0, 1),
+        "fc_hidden": integer(1, MAX_DIM),
+        "out_dim": integer(1, MAX_DIM),
+    },
+}
+"""The arguments of each allow-listed network, as :mod:`semloc.zoo.architectures` reads
+them back from a built one (``architecture.<argument>`` in ``model.yaml``)."""
 
 
 class ZooModel(nn.Module):
@@ -136,18 +189,57 @@ class SegmentationModel(ZooModel):
         ]
 
 
+def spec_checks(spec: dict[str, Any]) -> dict[str, Check]:
+    """The field checks of a ``model.yaml`` of this task and class (dotted name -> check).
+
+    Image sides are in :data:`~semloc.errors.IMAGE_SIDES`, the network arguments as in
+    :data:`ARCHITECTURE_CHECKS`; ``descriptor.dim`` is only typed here, its value is what
+    the network outputs (:func:`check_descriptor_dim`).
+    """
+    checks: dict[str, Check] = {
+        "name": TEXT,
+        "descriptor.dim": integer(1),
+        "weights.sha256": SHA256,
+    }
+    for argument, check in ARCHITECTURE_CHECKS.get(spec["class"], {}).items():
+        checks[f"architecture.{argument}"] = check
+    if spec["task"] == "fusion":
+        checks |= {"input.modality": one_of("descriptors"), "input.dim": integer(1, MAX_DIM)}
+    else:
+        checks |= {"input.modality": one_of("rgb", "segmentation"), "input.image_size": IMAGE_SIZE}
+    if spec["task"] == "segmentation":
+        checks["descriptor.grids"] = list_of(one_of(*ALLOWED_GRIDS))
+    return checks
+
+
 def read_spec(folder: Path) -> dict[str, Any]:
-    """A bundle's ``model.yaml``, checked for the keys and format this version reads."""
+    """A bundle's ``model.yaml``, checked for the keys, format and value ranges this version
+    reads (:func:`spec_checks`), before anything is built from it."""
     where = folder / MODEL_FILE
     spec = read_yaml(where, "model description", SPEC_KEYS)
     if spec["format"] != MODEL_FORMAT:
         raise SemlocInputError(f"{where}: format {spec['format']!r}, expected {MODEL_FORMAT!r}")
+    check_fields(spec, {"class": TEXT, "task": TEXT}, where)
     if spec["class"] in ARCHITECTURES and ARCHITECTURES[spec["class"]].task != spec["task"]:
         raise SemlocInputError(f"{where}: class {spec['class']} is not a {spec['task']} network")
+    check_fields(spec, spec_checks(spec), where)
     return spec
 
 
+def input_shape(spec: dict[str, Any]) -> tuple[int, ...]:
+    """The shape of one prepared network input: ``(3, H, W)``, or ``(dim,)`` for fusion."""
+    if spec["input"]["modality"] == "descriptors":
+        return (int(spec["input"]["dim"]),)
+    return (3, *(int(side) for side in spec["input"]["image_size"]))
+
+
+def _one_line(exc: Exception) -> str:
+    """An exception's message on one line, cut to 300 characters."""
+    return " ".join(str(exc).split())[:300]
+
+
 def load_weights(net: nn.Module, path: Path) -> None:
+    """Load safetensors ``path`` into ``net``; every tensor name and shape must match."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
@@ -158,8 +250,31 @@ def load_weights(net: nn.Module, path: Path) -> None:
     try:
         net.load_state_dict(state, strict=True)
     except RuntimeError as exc:
-        reason = " ".join(str(exc).split())[:300]
+        reason = _one_line(exc)
         raise SemlocInputError(f"{path}: weights do not fit model.yaml ({reason})") from None
+
+
+def check_descriptor_dim(model: ZooModel) -> None:
+    """Refuse a ``model.yaml`` whose ``descriptor.dim`` is not what the network outputs.
+
+    The dimension is measured, by describing one blank input of the declared input shape
+    with the loaded weights, so that stores, indexes and fusion networks sized from
+    ``descriptor.dim`` always fit the descriptors; a network that cannot run on its
+    declared input is refused here too, not at the first query.
+    """
+    where = model.path / MODEL_FILE
+    shape = input_shape(model.spec)
+    try:
+        got = model.describe(torch.zeros(1, *shape)).shape[1]
+    except (SemlocInputError, RuntimeError) as exc:
+        raise SemlocInputError(
+            f"{where}: the network does not run on its declared input {shape} ({_one_line(exc)})"
+        ) from None
+    if got != model.descriptor_dim:
+        raise SemlocInputError(
+            f"{where}: descriptor.dim: expected {got} (the network's output), "
+            f"got {model.descriptor_dim}"
+        )
 
 
 def load_model_bundle(folder: str | os.PathLike, verify: bool = True) -> ZooModel:
@@ -173,7 +288,9 @@ def load_model_bundle(folder: str | os.PathLike, verify: bool = True) -> ZooMode
     load_weights(net, folder / WEIGHTS_FILE)
     training = read_yaml(folder / TRAINING_FILE, "training config echo")
     model_type = SegmentationModel if spec["task"] == "segmentation" else ZooModel
-    return model_type(net, spec, folder, training)
+    model = model_type(net, spec, folder, training)
+    check_descriptor_dim(model)
+    return model
 
 
 def load(name_or_path: str | os.PathLike, zoo: str | os.PathLike | None = None) -> ZooModel:

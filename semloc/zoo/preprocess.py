@@ -9,12 +9,18 @@ bilinear for photographs and nearest for masks, then scale to ``[0, 1]``); tenso
 resized with ``torch.nn.functional.interpolate`` (same modes), which can differ from the
 training resize by a little interpolation rounding. The networks normalise their input
 themselves, so nothing else is applied.
+
+Files are opened by :mod:`semloc.data.images`, whose one image-size policy refuses an image
+above its pixel cap from the header, before any pixel is decoded. :func:`image_chunks`
+splits many images into bounded batches before any of them is read, so that describing N
+images holds at most one batch of them in memory.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import cast
 
@@ -25,7 +31,7 @@ from PIL import Image
 from torch import Tensor
 
 from semloc.data.datasets import Modality, build_transform
-from semloc.data.images import load_label, load_rgb
+from semloc.data.images import open_image
 from semloc.data.palette import colorize
 from semloc.errors import SemlocInputError
 
@@ -35,21 +41,10 @@ ImageInput = str | os.PathLike | Image.Image | np.ndarray | Tensor | Sequence
 LABEL_MODES = ("L", "P", "I", "I;16")  # single-channel PIL modes: a map of class ids
 
 
-def _is_label_file(path: Path) -> bool:
-    try:
-        with Image.open(path) as img:
-            return img.mode in LABEL_MODES
-    except OSError:
-        return False  # load_rgb then names the unreadable file
-
-
 def image_arrays(images: ImageInput, modality: str) -> list[np.ndarray]:
     """``images`` (anything but a tensor) as a list of ``(H, W, 3)`` uint8 arrays."""
-    if isinstance(images, str | os.PathLike):
-        path = Path(images)
-        if modality == "segmentation" and _is_label_file(path):
-            return [colorize(load_label(path))]
-        return [load_rgb(path)]
+    if isinstance(images, str | os.PathLike):  # opened under the pixel cap, then as an image
+        return image_arrays(open_image(Path(images)), modality)
     if isinstance(images, Image.Image):
         if modality == "segmentation" and images.mode in LABEL_MODES:
             return [colorize(np.asarray(images).astype(np.uint8))]
@@ -74,6 +69,28 @@ def image_arrays(images: ImageInput, modality: str) -> list[np.ndarray]:
         f"cannot read images from a {type(images).__name__}: expected a path, a PIL image, "
         "a uint8 array, a float tensor or a non-empty list of them"
     )
+
+
+def image_chunks(images: ImageInput | Iterable[ImageInput], size: int) -> Iterator[ImageInput]:
+    """``images`` as consecutive batches of at most ``size`` images, none of them read yet.
+
+    A ``(B, ...)`` tensor or array is sliced; a list, tuple or any other iterable of images
+    (a generator of paths) is taken ``size`` items at a time; a single image is one batch.
+    At least one batch is yielded, so that an empty input reaches :func:`image_arrays`,
+    which names the problem.
+    """
+    if size < 1:
+        raise SemlocInputError(f"batch_size: expected an integer >= 1, got {size!r}")
+    if isinstance(images, Tensor | np.ndarray) and images.ndim == 4:
+        for start in range(0, max(len(images), 1), size):
+            yield images[start : start + size]
+    elif isinstance(images, Iterable) and not isinstance(images, str | Tensor | np.ndarray):
+        items = iter(images)  # paths and PIL images are not iterable: single images
+        yield list(itertools.islice(items, size))
+        while chunk := list(itertools.islice(items, size)):
+            yield chunk
+    else:
+        yield images
 
 
 def image_batch(images: ImageInput, image_size: Sequence[int], modality: str) -> Tensor:

@@ -1,20 +1,26 @@
 """SynthTown: the embedded, procedural, geo-tagged street-scene dataset with exact labels.
 
-``generate(preset, out)`` writes a dataset (see :mod:`.generate` for the layout)
+``generate(preset, out)`` writes a dataset (see :mod:`.dataset` for the layout)
 and returns its :class:`~semloc.data.table.GeoImageTable`;
 ``save_contact_sheets(table, out_dir)`` draws one overview image per traversal.
+
+The names are imported when first used (PEP 562), so that reading the preset names
+(``semloc --help``) does not import the renderer and its dependencies.
 """
 
-from semloc.data.palette import CAMVID_CLASSES, CAMVID_PALETTE
-from semloc.data.synthtown.contact_sheet import save_contact_sheets
-from semloc.data.synthtown.generate import generate
-from semloc.data.synthtown.presets import PRESETS, TRAVERSAL_NAMES
+from __future__ import annotations
 
-__all__ = [
-    "CAMVID_CLASSES",
-    "CAMVID_PALETTE",
-    "PRESETS",
-    "TRAVERSAL_NAMES",
-    "generate",
-    "save_contact_sheets",
-]
+from semloc import lazy_attributes
+
+_HOMES = {
+    "CAMVID_CLASSES": "semloc.data.palette",
+    "CAMVID_PALETTE": "semloc.data.palette",
+    "save_contact_sheets": "semloc.data.synthtown.contact_sheet",
+    "generate": "semloc.data.synthtown.dataset",
+    "PRESETS": "semloc.data.synthtown.presets",
+    "TRAVERSAL_NAMES": "semloc.data.synthtown.presets",
+}
+__all__ = sorted(_HOMES)
+
+
+__getattr__ = lazy_attributes(__name__, _HOMES)

@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 
 from semloc.data.synthtown.layout import City, CitySpec, build_city
 from semloc.geo import enu_to_wgs84
@@ -46,6 +45,8 @@ class Route:
         self._step = self.length / n
         s = np.arange(n if closed else n + 1) * self._step
         raw = np.stack([np.interp(s, cum, nodes[:, k]) for k in range(2)], axis=1)
+        from scipy.ndimage import uniform_filter1d  # here: presets import this module
+
         size = 2 * int(turn_radius_m / ROUTE_STEP_M) + 1
         xy = uniform_filter1d(raw, size=size, axis=0, mode="wrap" if closed else "nearest")
         tangent = (
