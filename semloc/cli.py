@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
-from semloc.errors import SemlocInputError, require_file
+from semloc.errors import SemlocInputError
 from semloc.io import NO_SPACE_ERRNOS, no_space
 from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
 
@@ -150,8 +150,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def _cmd_extract(args: argparse.Namespace) -> None:
+    from semloc.models.checkpoint import read_checkpoint
     from semloc.tasks.extract import extract_store
 
+    read_checkpoint(Path(args.ckpt), mmap=True)  # a bad checkpoint creates no output folder
     out = ensure_writable_dir(Path(args.out))
     stores = extract_store(
         args.ckpt,
@@ -167,10 +169,11 @@ def _cmd_extract(args: argparse.Namespace) -> None:
 
 
 def _cmd_pca(args: argparse.Namespace) -> None:
+    from semloc.models.checkpoint import read_checkpoint
     from semloc.tasks.place_recognition import PlaceRecognitionModule
     from semloc.training.projection import add_pca
 
-    require_file(args.ckpt, "checkpoint")
+    read_checkpoint(Path(args.ckpt))  # tensors and plain values only, before Lightning reads it
     # before add_pca embeds the training images: a PCA has at most as many dimensions as
     # its input (add_pca loads the checkpoint again; a second read of one file is cheap)
     module = PlaceRecognitionModule.load_from_checkpoint(args.ckpt, map_location="cpu")

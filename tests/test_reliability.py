@@ -624,3 +624,36 @@ def test_an_output_folder_on_a_full_disk_is_named_with_its_free_space(
     out = tmp_path / "st"
     argv = ["data", "synthtown", "--preset", "tiny", "--out", str(out)]
     _one_line_error(capsys, argv, f"{out}: no space left on device (", "MB free in")
+
+
+# ------------------------------------------------------- files that are not what they say
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("{bad json", "positives.json: not a readable JSON explicit ground truth"),
+        ('{"overcast/rgb/000000.png": 3}', "expected a list of database paths, got 3"),
+    ],
+)
+def test_a_corrupt_positives_file_is_one_line(synthtown_tiny, tmp_path, capsys, text, needle):
+    folder = tmp_path / "copy"
+    shutil.copytree(synthtown_tiny, folder)
+    (folder / "positives.json").write_text(text)
+    _one_line_error(capsys, ["data", "info", str(folder)], needle)
+
+
+@pytest.mark.parametrize("content", [b"not a checkpoint\n", b"pickle"])
+def test_pca_export_and_extract_refuse_a_file_that_is_no_checkpoint(
+    synthtown_tiny, tmp_path, capsys, content
+):
+    fake = tmp_path / "model.ckpt"
+    if content == b"pickle":
+        torch.save({"anything": object}, fake)  # a class: unpickling it would run code
+    else:
+        fake.write_bytes(content)
+    for argv in (
+        ["pca", "--ckpt", str(fake), "--data", str(synthtown_tiny), "--dim", "8"],
+        ["export", "--ckpt", str(fake)],
+        ["extract", "--ckpt", str(fake), "--data", str(synthtown_tiny)],
+    ):
+        _one_line_error(capsys, [*argv, "--out", str(tmp_path / "out")], str(fake), "checkpoint")
+    assert not (tmp_path / "out").exists()

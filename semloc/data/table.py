@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from semloc.errors import SemlocInputError
-from semloc.io import write_text_atomic
+from semloc.io import read_json_sidecar, write_text_atomic
 
 REQUIRED_COLUMNS = ("path", "traversal", "role", "lat", "lon", "frame", "split")
 OPTIONAL_COLUMNS = ("timestamp", "condition", "heading", "label_path")
@@ -161,6 +161,11 @@ class GeoImageTable:
         paths = dict(zip(self.df["path"], self.df["role"], strict=True))
         has_database = "database" in paths.values()
         for q, dbs in self.positives.items():
+            if not isinstance(dbs, list) or not all(isinstance(d, str) for d in dbs):
+                raise SemlocInputError(
+                    f"{self.source}: positives of {q!r}: expected a list of database paths, "
+                    f"got {dbs!r}"
+                )
             if paths.get(q) != "query":
                 raise SemlocInputError(f"{self.source}: positives refer to unknown query {q!r}")
             for d in dbs:
@@ -360,7 +365,9 @@ class GeoImageTable:
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
             raise SemlocInputError(f"{manifest}: not a readable CSV manifest ({exc})") from None
         pos_file = manifest.parent / POSITIVES_FILE
-        positives = json.loads(pos_file.read_text()) if pos_file.is_file() else None
+        positives = (
+            read_json_sidecar(pos_file, "explicit ground truth", ()) if pos_file.is_file() else None
+        )
         table = cls(
             df,
             root=Path(root) if root else manifest.parent,

@@ -15,12 +15,20 @@ import torch
 from semloc.errors import SemlocInputError, require_file
 
 
-def read_checkpoint(path: Path) -> dict[str, Any]:
-    """A Lightning checkpoint read without unpickling code (``weights_only=True``)."""
+def read_checkpoint(path: Path, mmap: bool = False) -> dict[str, Any]:
+    """A Lightning checkpoint read without unpickling code (``weights_only=True``); ``mmap``
+    maps the tensors instead of reading them (for a caller that needs only the
+    hyper-parameters). Anything else — a text file, a pickle of other objects, a truncated
+    file — is one line naming ``path``."""
     require_file(path, "checkpoint")
     try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError, OSError) as exc:
+        saved = torch.load(path, map_location="cpu", mmap=mmap, weights_only=True)
+    except pickle.UnpicklingError:
+        raise SemlocInputError(
+            f"{path}: not a checkpoint of tensors and plain values (a pickle of other "
+            "objects, or not a torch file); not unpickled"
+        ) from None
+    except (RuntimeError, EOFError, ValueError, OSError) as exc:
         reason = " ".join(str(exc).split())[:200]
         raise SemlocInputError(f"{path}: not a readable checkpoint ({reason})") from None
     if not isinstance(saved, dict) or "state_dict" not in saved:

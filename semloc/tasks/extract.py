@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import inspect
-import pickle
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +35,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError, require_file
+from semloc.models.checkpoint import read_checkpoint
 from semloc.models.inference import evaluation_mode
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -57,10 +57,7 @@ def datamodule_settings(checkpoint: Path, image_size: tuple[int, int] | None) ->
     is dropped): extra queries can only widen the split's guard gap, never move a
     row into another split.
     """
-    try:
-        saved = torch.load(checkpoint, map_location="cpu", mmap=True, weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError) as exc:
-        raise SemlocInputError(f"{checkpoint}: not a readable checkpoint ({exc})") from None
+    saved = read_checkpoint(checkpoint, mmap=True)
     hparams = saved.get(DATAMODULE_KEY)
     if hparams is None:
         Console(stderr=True).print(
