@@ -138,3 +138,22 @@ def test_the_command_line_is_built_without_importing_the_heavy_libraries():
     )
     found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert found.stdout.strip() == ""
+
+
+def test_evaluate_reports_each_difference_with_its_paired_interval(tiny, tmp_path):
+    out = tmp_path / "r"
+    argv = ["evaluate", "--data", str(tiny), "--methods", "thumbnail", "sd_handcrafted_gt"]
+    assert main([*argv, "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    r1 = {m: report["methods"][m]["recall@n"]["1"] for m in ("thumbnail", "sd_handcrafted_gt")}
+    for method, other in (("thumbnail", "sd_handcrafted_gt"), ("sd_handcrafted_gt", "thumbnail")):
+        gain = report["comparisons"][method]["all"]["Recall@1 over best other"]
+        assert gain["over"] == other
+        assert gain["points"] == pytest.approx(100 * (r1[method] - r1[other]), abs=0.01)
+        low, high = gain["ci95"]
+        assert low <= gain["points"] <= high
+    # the two directions are one difference seen from both sides
+    a = report["comparisons"]["thumbnail"]["all"]["Recall@1 over best other"]
+    b = report["comparisons"]["sd_handcrafted_gt"]["all"]["Recall@1 over best other"]
+    assert a["points"] == -b["points"]
+    assert "Differences between the methods" in (out / "report.md").read_text()

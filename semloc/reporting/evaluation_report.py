@@ -1,14 +1,80 @@
-"""``semloc evaluate``: score methods on a dataset and write the report."""
+"""``semloc evaluate``: score methods on a dataset and write the report.
+
+With two or more methods the report says whether their differences are real: each method
+against the best other one, per panel (all queries, each condition), in points of
+Recall@1 (and Top-1 recall@5 m where the dataset has positions) with a 95 % paired
+bootstrap interval over the queries — the same intervals as the pipeline's hybrid gains.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+import numpy as np
 
 from semloc.data.synthtown import save_contact_sheets
 from semloc.data.table import GeoImageTable
-from semloc.reporting.report import write_report
-from semloc.retrieval.evaluation import evaluate_methods
+from semloc.reporting.pipeline_report import (
+    Outcomes,
+    gain_cell,
+    headline_outcomes,
+    panel_masks,
+)
+from semloc.reporting.report import MISSING, write_report
+from semloc.reporting.spread import paired_bootstrap_ci
+from semloc.retrieval.evaluation import rank_methods, score_methods
+
+RADIUS_M = 25.0
+OVER = "best other"
+
+
+def method_comparisons(outcomes: Outcomes, masks: Mapping[str, np.ndarray]) -> dict:
+    """``{method: {panel: {"<label> over best other": {"over", "points", "ci95"}}}}``: the
+    points of each method minus the best other method of the panel on that metric, with a
+    paired bootstrap interval over the panel's queries. Empty for fewer than two methods."""
+    if len(outcomes) < 2:
+        return {}
+    comparisons: dict = {}
+    for method, by_label in outcomes.items():
+        for panel, mask in masks.items():
+            if not mask.any():
+                continue
+            entries = comparisons.setdefault(method, {}).setdefault(panel, {})
+            for label, wins in by_label.items():
+                others = {
+                    m: float(o[label][mask].mean()) for m, o in outcomes.items() if m != method
+                }
+                best = max(others, key=others.__getitem__)
+                low, high = paired_bootstrap_ci([wins[mask]], [outcomes[best][label][mask]])
+                entries[f"{label} over {OVER}"] = {
+                    "over": best,
+                    "points": round(100.0 * (float(wins[mask].mean()) - others[best]), 2),
+                    "ci95": [low, high],
+                }
+    return comparisons
+
+
+def comparisons_markdown(comparisons: Mapping) -> str:
+    """The comparisons table, one row per method and panel."""
+    labels = sorted(
+        {text for panels in comparisons.values() for entries in panels.values() for text in entries}
+    )
+    lines = [
+        "## Differences between the methods",
+        "",
+        "Points of the method minus the best other method of the panel; [95 % paired "
+        "bootstrap interval over the queries]. An interval that holds 0 is no evidence of a "
+        "difference.",
+        "",
+        "| Method | Queries | " + " | ".join(labels) + " |",
+        "|---" * (2 + len(labels)) + "|",
+    ]
+    for method, panels in comparisons.items():
+        for panel, entries in panels.items():
+            cells = [gain_cell(entries[text]) if text in entries else MISSING for text in labels]
+            lines.append(f"| {method} | {panel} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def evaluate_and_report(
@@ -16,9 +82,21 @@ def evaluate_and_report(
 ) -> Path:
     """Evaluate ``methods`` on the dataset at ``data`` and write the report into ``out``."""
     table = GeoImageTable.load(data)
-    results = evaluate_methods(table, methods, split=split)
+    database, queries = table.database_and_queries(split)
+    ranked = rank_methods(database, queries, methods)
+    results = score_methods(ranked, database, queries, radius_m=RADIUS_M)
+    outcomes = headline_outcomes(ranked, queries, database, RADIUS_M)
+    comparisons = method_comparisons(outcomes, panel_masks(queries))
     title = f"semloc evaluation of {data}" + (f" ({split} split)" if split else "")
     images = {}
     if table.has_labels():
         images = {p.stem: p for p in save_contact_sheets(table, out / "contact_sheets")}
-    return write_report(results, out, title=title, images=images)
+    sections = [comparisons_markdown(comparisons)] if comparisons else []
+    return write_report(
+        results,
+        out,
+        title=title,
+        images=images,
+        sections=sections,
+        extra={"comparisons": comparisons},
+    )

@@ -120,12 +120,13 @@ def gains_markdown(gains: Mapping, title: str) -> str:
                 for over in ("inputs", "best_single")
                 for label in labels
             ]
-            text = [MISSING if c is None else _gain_cell(c) for c in cells]
+            text = [MISSING if c is None else gain_cell(c) for c in cells]
             lines.append(f"| {name} | {panel} | " + " | ".join(text) + " |")
     return "\n".join(lines)
 
 
-def _gain_cell(gain: Mapping) -> str:
+def gain_cell(gain: Mapping) -> str:
+    """``+1.2 [-0.5, +2.9] (method)``: the points, their interval, what they are over."""
     ci = gain.get("ci95")
     interval = "" if ci is None else f" [{ci[0]:+.1f}, {ci[1]:+.1f}]"
     return f"{gain['points']:+.1f}{interval} ({gain['over']})"

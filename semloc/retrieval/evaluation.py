@@ -13,9 +13,39 @@ from collections.abc import Sequence
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
 from semloc.retrieval.metrics import evaluate
-from semloc.retrieval.search import exact_search
+from semloc.retrieval.search import SearchResult, exact_search
 
 MAX_N = 20  # Recall@N is reported for N = 1..20 (thesis Section 4.1)
+
+
+def rank_methods(
+    database: GeoImageTable,
+    queries: GeoImageTable,
+    methods: Sequence[str],
+    progress: bool = True,
+) -> dict[str, SearchResult]:
+    """Each baseline method's top-``MAX_N`` (at most the database) lists of the queries."""
+    k = min(MAX_N, len(database))
+    ranked = {}
+    for method in methods:
+        db_desc = describe_table(database, method, progress=progress)
+        q_desc = describe_table(queries, method, progress=progress)
+        ranked[method] = exact_search(q_desc, db_desc, k=k)
+    return ranked
+
+
+def score_methods(
+    ranked: dict[str, SearchResult],
+    database: GeoImageTable,
+    queries: GeoImageTable,
+    radius_m: float = 25.0,
+) -> dict[str, dict]:
+    """Recall@N (N = 1..k) / Top-1 recall@D of ranked lists, overall and per condition."""
+    scored = {}
+    for method, found in ranked.items():
+        ns = range(1, found.indices.shape[1] + 1)
+        scored[method] = evaluate(found.indices, queries, database, radius_m=radius_m, ns=ns)
+    return scored
 
 
 def evaluate_methods(
@@ -27,13 +57,5 @@ def evaluate_methods(
 ) -> dict[str, dict]:
     """Recall@N / Top-1 recall@D of each baseline method, overall and per query condition."""
     database, queries = table.database_and_queries(split)
-    k = min(MAX_N, len(database))
-    results = {}
-    for method in methods:
-        db_desc = describe_table(database, method, progress=progress)
-        q_desc = describe_table(queries, method, progress=progress)
-        found = exact_search(q_desc, db_desc, k=k)
-        results[method] = evaluate(
-            found.indices, queries, database, radius_m=radius_m, ns=range(1, k + 1)
-        )
-    return results
+    ranked = rank_methods(database, queries, methods, progress=progress)
+    return score_methods(ranked, database, queries, radius_m=radius_m)
