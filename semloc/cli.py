@@ -136,7 +136,7 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
     from semloc.data.table import GeoImageTable
 
     table = GeoImageTable.load(args.path)
-    table = assign_geographic_splits(table, gap_m=args.gap, variant=args.variant)
+    table = assign_geographic_splits(table, gap_m=args.gap, variant=args.variant, by=args.by)
     table.save(Path(table.source))
     print(json.dumps(split_summary(table)))
 
@@ -352,7 +352,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gap", type=non_negative_float, default=25.0, help="guard gap in metres (>= TNS)"
     )
-    p.add_argument("--variant", type=int, default=0)
+    p.add_argument("--variant", type=non_negative_int, default=0)
+    p.add_argument(
+        "--by",
+        default="length",
+        help="cut thirds by route length (default) or by image count ('images', the thesis)",
+    )
     p.set_defaults(func=_cmd_data_split)
 
     p = sub.add_parser("evaluate", help="evaluate baseline methods and write a report")

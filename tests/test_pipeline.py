@@ -67,6 +67,9 @@ def test_validate_fills_defaults_and_resolves_fit_configs():
         (lambda r: r.update(hybrid={"pairs": {"h": ["ld_netvlad"]}}), "hybrid.pairs.h"),
         (lambda r: r.update(hybrid={"pairs": {"ld_netvlad": []}}), "a single method"),
         (lambda r: r.update(keypoint={"method": "surf"}), "keypoint.method"),
+        (lambda r: r["data"].update(split_variants=[0, 0]), "data.split_variants: expected"),
+        (lambda r: r["data"].update(split_variants=[-1]), "data.split_variants: expected"),
+        (lambda r: r["data"].update(split_by="metres"), "data.split_by: one of length"),
         (
             lambda r: r.update(
                 hybrid={"pairs": {"h": {"inputs": ["ld_netvlad", "sd_netvlad"], "rule": "max"}}}
@@ -371,3 +374,31 @@ def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
     stores = [np.load(path) for path in first]
     assert not np.array_equal(stores[0], stores[1])
     assert "mean ± standard deviation" in (out / "report.md").read_text()
+
+
+def test_split_variants_each_cut_their_split_and_the_report_averages_them(tmp_path):
+    variant = tmp_path / "two-variants.yaml"
+    variant.write_text(
+        # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section
+        f"base: {CONFIG}\ndata: {{split_variants: [0, 2], split_gap_m: 15}}\n"
+        # a short teacher labels few classes: any confident mask may be a pseudo label
+        "segmentation: {min_classes: 1}\n"
+        "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
+    )
+    out = tmp_path / "run"
+    records = run_pipeline(variant, out, quick=True, progress=False)
+    assert {"data", "variant-0/split", "variant-2/search", "report"} <= set(records)
+    splits = [GeoImageTable.load(out / f"variant-{v}" / "split") for v in (0, 2)]
+    assert (splits[0].column("split") != splits[1].column("split")).mean() > 0.2
+    report = json.loads((out / "report.json").read_text())
+    assert report["runs"] == ["variant-0", "variant-2"]
+    assert [entry["variant"] for entry in report["variants"]] == [0, 2]
+    own = [json.loads((out / f"variant-{v}" / "report.json").read_text()) for v in (0, 2)]
+    for method, scores in report["methods"].items():
+        values = [r["methods"][method]["recall@n"]["1"] for r in own]
+        assert scores["recall@n"]["1"]["mean"] == pytest.approx(np.mean(values), abs=1e-4)
+        for entry, value in zip(report["variants"], values, strict=True):
+            assert entry["methods"][method]["recall@n"]["1"]["mean"] == pytest.approx(
+                value, abs=1e-4
+            )
+    assert "Split variant 2" in (out / "report.md").read_text()

@@ -74,3 +74,20 @@ def test_too_short_route_and_no_positions():
     nogps = GeoImageTable.from_records(recs, positives={"q.png": ["d.png"]})
     with pytest.raises(SemlocInputError, match="need lat/lon"):
         assign_geographic_splits(nogps)
+
+
+def test_the_thesis_cut_makes_thirds_of_the_reference_images():
+    # a straight street photographed densely for 300 m (1 m apart), then sparsely (6 m)
+    east = np.concatenate([np.arange(0, 300, 1.0), np.arange(300, 900, 6.0)])
+    latlon = enu_to_wgs84(east, np.zeros_like(east), LAT0, LON0)
+    table = GeoImageTable.from_records(
+        {"path": f"ref/{i}.png", "traversal": "ref", "role": "database", "lat": a, "lon": b}
+        for i, (a, b) in enumerate(latlon)
+    )
+    by_images = assign_geographic_splits(table, gap_m=0.0, by="images").df["split"]
+    counts = by_images.value_counts()
+    assert counts.max() - counts.min() <= 1  # thirds of the 400 images
+    by_length = assign_geographic_splits(table, gap_m=0.0).df["split"].value_counts()
+    assert by_length.max() >= 290  # the dense 300 m are one third of the length
+    with pytest.raises(SemlocInputError, match="split by 'metres'"):
+        assign_geographic_splits(table, by="metres")

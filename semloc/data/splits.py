@@ -23,6 +23,10 @@ from semloc.geo import haversine, nearest_neighbour, radius_neighbours
 
 SPLIT_ORDER = ("train", "val", "test")
 GOLDEN_FRACTION = 0.6180339887498949
+SPLIT_BY = ("length", "images")
+"""How the route is cut into sections: by along-track length (semloc's default, sections of
+equal length however densely a part was photographed) or by reference image count (what
+the thesis did: thirds of the images; it used no guard gap, ``gap_m=0``)."""
 
 
 def along_track_distance(latlon: np.ndarray) -> np.ndarray:
@@ -64,14 +68,18 @@ def assign_geographic_splits(
     gap_m: float = 25.0,
     variant: int = 0,
     reference: str | None = None,
+    by: str = "length",
 ) -> GeoImageTable:
     """Return a copy of ``table`` with ``split`` set to train/val/test or ``""`` (guard gap).
 
     ``variant`` v rotates the section boundaries by v × 0.618 (golden ratio) of the
-    route length, giving distinct, well-spread split variants for averaging
-    (the thesis evaluates at least two). ``reference`` names the traversal that
-    defines the route (default: the database traversal with most images).
+    route, giving distinct, well-spread split variants for averaging (the thesis
+    evaluates at least two). ``reference`` names the traversal that defines the route
+    (default: the database traversal with most images). ``by`` (:data:`SPLIT_BY`) cuts
+    the sections by route length or by reference image count.
     """
+    if by not in SPLIT_BY:
+        raise SemlocInputError(f"split by {by!r}: expected one of {', '.join(SPLIT_BY)}")
     if len(fractions) != 3 or any(f < 0 for f in fractions) or sum(fractions) <= 0:
         raise SemlocInputError(
             f"fractions must be three non-negative numbers, got {list(fractions)}"
@@ -87,13 +95,15 @@ def assign_geographic_splits(
     df = table.df.copy()
     ref = df[(df["traversal"] == ref_name)].sort_values("frame")
     ref_latlon = ref[["lat", "lon"]].to_numpy(dtype=np.float64)
-    s = along_track_distance(ref_latlon)
-    length = float(s[-1]) if len(s) > 1 else 0.0
-    if length <= 3 * gap_m:
+    metres = along_track_distance(ref_latlon)
+    route = float(metres[-1]) if len(metres) > 1 else 0.0
+    if route <= 3 * gap_m:
         raise SemlocInputError(
-            f"{table.source}: route of {ref_name!r} is {length:.0f} m long, too short for three "
+            f"{table.source}: route of {ref_name!r} is {route:.0f} m long, too short for three "
             f"sections with a {gap_m:g} m guard gap"
         )
+    # the along-track coordinate the sections are cut on: metres, or the image's rank
+    s, length = (metres, route) if by == "length" else (np.arange(len(ref)), float(len(ref)))
     ref_section = section_of(s, length, fractions, (variant * GOLDEN_FRACTION % 1.0) * length)
     nearest, _ = nearest_neighbour(table.latlon(), ref_latlon)
     section = ref_section[nearest]

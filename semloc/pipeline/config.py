@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from semloc.data.splits import SPLIT_BY
 from semloc.errors import (
     FINITE_NON_NEGATIVE,
     FINITE_POSITIVE,
@@ -54,6 +55,9 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "resplit": (bool, False),
         "split_gap_m": ((int, float), 25.0),
         "split_variant": (int, 0),
+        # several variants: each cuts its own split and runs every later stage (averaged)
+        "split_variants": (list, None),
+        "split_by": (str, "length"),  # route length (semloc) or image count (the thesis)
         "thesis_counts": (str, None),  # a THESIS_QUERY_COUNTS key (default: from format)
     },
     "segmentation": {
@@ -308,10 +312,9 @@ def _check_segmentation(given: Mapping, seg: dict, folder: Path, radius_m: float
         seg[part] = _training(f"segmentation.{part}", seg[part], folder, radius_m)
 
 
-def _seeds(given: Any) -> list[int]:
-    """``seeds``: the training seeds, a non-empty list of distinct integers >= 0. Each
-    seed trains every learnt stage once (``seed_everything``); a run of several reports
-    mean ± std over them (the dataset and its split are the same for every seed)."""
+def _distinct_integers(name: str, given: Any) -> list[int]:
+    """A non-empty list of distinct integers >= 0 (one integer stands for a list of it),
+    or a one-line error naming ``name``."""
     if isinstance(given, int) and not isinstance(given, bool):
         given = [given]
     ok = (
@@ -320,8 +323,28 @@ def _seeds(given: Any) -> list[int]:
         and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in given)
     )
     if not ok or len(set(given)) != len(given):
-        raise SemlocInputError(f"seeds: expected a list of distinct integers >= 0, got {given!r}")
+        raise SemlocInputError(f"{name}: expected a list of distinct integers >= 0, got {given!r}")
     return list(given)
+
+
+def _seeds(given: Any) -> list[int]:
+    """``seeds``: the training seeds. Each seed trains every learnt stage once
+    (``seed_everything``); a run of several reports mean ± std over them (the dataset and
+    its split are the same for every seed)."""
+    return _distinct_integers("seeds", given)
+
+
+def _split_variants(data: dict) -> None:
+    """``data.split_variants``: geographically different splits (thesis Section 4.2 averages
+    at least two), each cut with its own ``split_variant`` and evaluated after its own
+    training; the report averages them. ``data.split_by``: cut the route into thirds by
+    length (semloc, with the guard gap) or by image count (the thesis, which had no gap)."""
+    if data["split_by"] not in SPLIT_BY:
+        raise SemlocInputError(
+            f"data.split_by: one of {', '.join(SPLIT_BY)}, got {data['split_by']!r}"
+        )
+    if data["split_variants"] is not None:
+        data["split_variants"] = _distinct_integers("data.split_variants", data["split_variants"])
 
 
 RANGES: dict[tuple[str, str], Check] = {
@@ -362,6 +385,7 @@ def validate(raw: Mapping, folder: Path) -> dict:
     if data["path"] is not None:
         data["path"] = str((folder / data["path"]).resolve())
     data["thesis_counts"] = _thesis_counts(data)
+    _split_variants(data)
     radius = cfg["evaluation"]["radius_m"]
     _check_segmentation(raw.get("segmentation", {}), cfg["segmentation"], folder, radius)
     for part in ("ld", "sd"):

@@ -19,7 +19,7 @@ from semloc.pipeline.stages import (
     check_training_sections,
     stages_for,
 )
-from semloc.reporting.seeds_report import write_seeds_report
+from semloc.reporting.seeds_report import write_runs_report
 from semloc.training.lightning_cli import Interrupted
 
 
@@ -64,28 +64,38 @@ def _run_stages(
 ) -> dict[str, dict]:
     """The shared stages once, then every other stage per training seed. One seed runs in
     ``out`` itself; several each in ``out/seed-<s>/`` (with its own report there), and
-    ``out/report.{md,json}`` gathers them as mean ± std with the gains' intervals."""
+    ``out/report.{md,json}`` gathers them as mean ± std with the gains' intervals. With
+    ``data.split_variants``, the data stage runs once and each variant ``v`` runs its
+    split and everything after it in ``out/variant-<v>/``, the report gathering all runs."""
     write_json_atomic(out / "pipeline_config.json", {**invocation, **cfg})
     runner = _StageRunner(cfg, forced, progress)
     names = ", ".join(stage.name for stage in runner.stages)
     runner.console.print(f"stages: {names}", soft_wrap=True)
-    shared: dict[str, dict] = {}
-    for stage in runner.stages:
-        if stage.name in SHARED_STAGES:
-            shared[stage.name] = runner.run(stage, out, out, None, shared)
-    seeds = cfg["seeds"]
-    if len(seeds) == 1:
-        return shared | runner.run_seed(seeds[0], out, shared)
-    records = dict(shared)
-    per_seed = {}
-    for seed in seeds:
-        runner.console.rule(f"[bold]training seed {seed}")
-        seeded = runner.run_seed(seed, out / f"seed-{seed}", shared)
-        per_seed[seed] = {name: seeded[name]["outputs"] for name in seeded}
-        records |= {f"seed-{seed}/{name}": record for name, record in seeded.items()}
-    report = write_seeds_report(cfg, per_seed, out)
+    variants = cfg["data"]["split_variants"]
+    if variants is None:
+        records, runs = runner.run_variant(out, {})
+        if len(runs) > 1:
+            report = write_runs_report(cfg, runs, out)
+            records["report"] = {"outputs": {"report": str(report)}, "skipped": False}
+        return records
+    shared = {"data": runner.run(runner.stage("data"), out, out, None, {})}
+    records, runs = dict(shared), {}
+    for v in variants:
+        runner.console.rule(f"[bold]split variant {v}")
+        variant = _StageRunner(variant_config(cfg, v), forced, progress)
+        done, mine = variant.run_variant(out / f"variant-{v}", shared)
+        records |= {f"variant-{v}/{name}": r for name, r in done.items() if name not in shared}
+        runs |= {f"variant-{v}" + (f"/{label}" if label else ""): o for label, o in mine.items()}
+    report = write_runs_report(cfg, runs, out, variants)
     records["report"] = {"outputs": {"report": str(report)}, "skipped": False}
     return records
+
+
+def variant_config(cfg: dict, variant: int) -> dict:
+    """``cfg`` for split variant ``variant``: that variant cut anew (``resplit``), so that a
+    dataset that comes split (SynthTown) gets each variant's own split too."""
+    data = {**cfg["data"], "split_variant": variant, "split_variants": None, "resplit": True}
+    return {**cfg, "data": data}
 
 
 class _StageRunner:
@@ -95,6 +105,33 @@ class _StageRunner:
         self.cfg, self.forced, self.progress = cfg, forced, progress
         self.stages = stages_for(cfg)
         self.console = Console(stderr=True)
+
+    def stage(self, name: str) -> Stage:
+        """The stage called ``name``."""
+        return next(stage for stage in self.stages if stage.name == name)
+
+    def run_variant(
+        self, root: Path, shared: dict[str, dict]
+    ) -> tuple[dict[str, dict], dict[str, dict]]:
+        """The shared stages not yet in ``shared``, then the per-seed stages of every seed
+        in ``root`` (one seed) or ``root/seed-<s>/``. Returns the records (a seed's under
+        ``seed-<s>/<stage>``) and each run's outputs by its folder under ``root`` ("" for
+        ``root`` itself)."""
+        shared = dict(shared)
+        for stage in self.stages:
+            if stage.name in SHARED_STAGES and stage.name not in shared:
+                shared[stage.name] = self.run(stage, root, root, None, shared)
+        seeds = self.cfg["seeds"]
+        if len(seeds) == 1:
+            seeded = self.run_seed(seeds[0], root, shared)
+            return shared | seeded, {"": {name: r["outputs"] for name, r in seeded.items()}}
+        records, runs = dict(shared), {}
+        for seed in seeds:
+            self.console.rule(f"[bold]training seed {seed}")
+            seeded = self.run_seed(seed, root / f"seed-{seed}", shared)
+            runs[f"seed-{seed}"] = {name: r["outputs"] for name, r in seeded.items()}
+            records |= {f"seed-{seed}/{name}": r for name, r in seeded.items()}
+        return records, runs
 
     def run_seed(self, seed: int, root: Path, shared: dict[str, dict]) -> dict[str, dict]:
         """Every per-seed stage in ``root`` (its report too), reading the shared records."""

@@ -98,7 +98,7 @@ def _split(ctx: Context) -> Outputs:
     _query_traversals(ctx, table)
     if data["resplit"] or table.needs_split:
         table = assign_geographic_splits(
-            table, gap_m=data["split_gap_m"], variant=data["split_variant"]
+            table, gap_m=data["split_gap_m"], variant=data["split_variant"], by=data["split_by"]
         )
     table = table.with_absolute_paths(ctx.folder)
     table.save(ctx.folder / "manifest.csv")

@@ -1,12 +1,16 @@
-"""The report of a multi-seed pipeline run: every figure as mean ± std over the seeds.
+"""The report of a pipeline run of several seeds or split variants: every figure as
+mean ± std over the runs.
 
-Each seed's own report (``seed-<s>/report.{md,json}``) is written by its ``report``
-stage; this gathers them. ``report.json`` keeps the single-run schema with every number
-replaced by ``{"mean", "std", "per_seed"}``: ``{"split": "test", "seeds": [...],
-"w_selected": [W per seed], "methods": {name: {"recall@n": {"1": {...}, ...},
-"top1_recall@d": {...}}}, "per_condition": {...}, "gains": {...}, "hybrids": {...}}``.
-A gain is the mean over seeds of the points the hybrid gains over the method that is
-better on average, with a paired bootstrap 95 % interval over each seed's test queries.
+Each run's own report (``seed-<s>/``, ``variant-<v>/`` or ``variant-<v>/seed-<s>/``
+``report.{md,json}``) is written by its ``report`` stage; this gathers them.
+``report.json`` keeps the single-run schema with every number replaced by ``{"mean",
+"std", "per_seed"}`` (``per_seed``: one value per run, in the order of ``runs``):
+``{"split": "test", "seeds": [...], "runs": [...], "w_selected": [W per run], "methods":
+{name: {"recall@n": {"1": {...}, ...}, "top1_recall@d": {...}}}, "per_condition": {...},
+"gains": {...}, "hybrids": {...}}``, plus ``variants`` (each variant's own means) when the
+runs are split variants. A gain is the mean over runs of the points the hybrid gains over
+the method that is better on average, with a paired bootstrap 95 % interval over each
+run's test queries (one stratum per run).
 """
 
 from __future__ import annotations
@@ -47,24 +51,39 @@ def _table(methods: Mapping[str, Mapping]) -> list[str]:
     return lines
 
 
-def write_seeds_report(
-    cfg: Mapping, per_seed: Mapping[int, Mapping[str, Mapping]], out: Path
+def _variant_means(reports: Mapping[str, Mapping], variants: list[int]) -> list[dict]:
+    """Per split variant: its runs and every method's metrics as mean ± std over them."""
+    out = []
+    for v in variants:
+        mine = {label: r for label, r in reports.items() if label.startswith(f"variant-{v}")}
+        out.append({"variant": v, "runs": list(mine), **aggregate_summaries(mine)})
+    return out
+
+
+def write_runs_report(
+    cfg: Mapping,
+    per_run: Mapping[str, Mapping[str, Mapping]],
+    out: Path,
+    variants: list[int] | None = None,
 ) -> Path:
-    """Write ``out/report.{json,md}`` from the per-seed runs (``{seed: {stage: outputs}}``,
-    each with its report in ``out/seed-<s>/``); returns the path of ``report.md``."""
-    seeds = list(per_seed)
+    """Write ``out/report.{json,md}`` from several runs of the per-seed stages
+    (``{run folder: {stage: outputs}}``, each run's own report in ``out/<run folder>/``:
+    ``seed-<s>``, or ``variant-<v>[/seed-<s>]`` with split ``variants``); returns the path
+    of ``report.md``. Every number is mean ± std over all runs; with variants,
+    ``report.json`` also has ``variants: [{"variant", "runs", "methods", ...}]``."""
+    labels, seeds = list(per_run), list(cfg["seeds"])
     reports = {
-        s: json.loads((Path(o["report"]["report"]).parent / "report.json").read_text())
-        for s, o in per_seed.items()
+        label: json.loads((Path(o["report"]["report"]).parent / "report.json").read_text())
+        for label, o in per_run.items()
     }
     summary = aggregate_summaries(reports)
     hybrids = {
         name: {
             "inputs": h["inputs"],
             "rule": h["rule"],
-            "w": [reports[s]["hybrids"][name]["w"] for s in seeds],
+            "w": [reports[label]["hybrids"][name]["w"] for label in labels],
         }
-        for name, h in reports[seeds[0]]["hybrids"].items()
+        for name, h in reports[labels[0]]["hybrids"].items()
     }
     panels = {"all": _means(summary["methods"])} | {
         cond: _means(entry["methods"]) for cond, entry in summary["per_condition"].items()
@@ -75,7 +94,7 @@ def write_seeds_report(
     }
     outcomes, masks = [], []
     radius = cfg["evaluation"]["radius_m"]
-    for outputs in per_seed.values():
+    for outputs in per_run.values():
         table = GeoImageTable.load(outputs["masks"]["table"])
         database, queries = table.database_and_queries("test")
         ranked = load_results(Path(outputs["search"]["results"]) / "test")
@@ -86,23 +105,32 @@ def write_seeds_report(
     report = {
         "split": "test",
         "seeds": seeds,
+        "runs": labels,
         "w_selected": None if primary is None else hybrids[primary]["w"],
         **summary,
         "gains": gains,
         "hybrids": hybrids,
-        "per_seed_reports": {str(s): f"seed-{s}/report.md" for s in seeds},
+        "per_run_reports": {label: f"{label}/report.md" for label in labels},
     }
+    if variants is not None:
+        report["variants"] = _variant_means(reports, variants)
     write_json_atomic(out / "report.json", report)
+    what = f"{len(labels)} runs" + (f" (split variants {variants})" if variants else "")
     lines = [
-        f"# semloc pipeline report, {len(seeds)} training seeds",
+        f"# semloc pipeline report, {what}",
         "",
-        f"Test split; mean ± standard deviation over seeds {seeds} (per-seed values in "
-        "report.json). Each seed trains every learnt stage (segmentation teacher and "
-        "student, LD and SD NetVLAD, FusionNet) with `seed_everything` = the seed; the "
-        "dataset and its split are the same for every seed.",
+        f"Test split; mean ± standard deviation over the runs {labels} (per-run values in "
+        "report.json, in this order). Each run trains every learnt stage (segmentation "
+        "teacher and student, LD and SD NetVLAD, FusionNet) with `seed_everything` = its "
+        "seed; "
+        + (
+            "each split variant cuts its own geographic split of the same dataset."
+            if variants
+            else "the dataset and its split are the same for every seed."
+        ),
         "",
         *(
-            f"- {name}: W chosen on val per seed: {', '.join(f'{w:g}' for w in h['w'])}"
+            f"- {name}: W chosen on val per run: {', '.join(f'{w:g}' for w in h['w'])}"
             for name, h in hybrids.items()
         ),
         "",
@@ -110,11 +138,14 @@ def write_seeds_report(
         "",
         *_table(summary["methods"]),
     ]
+    for entry in report.get("variants", []):
+        lines += ["", f"## Split variant {entry['variant']} (all its test queries)", ""]
+        lines += _table(entry["methods"])
     for cond, entry in summary["per_condition"].items():
         lines += ["", f"## {cond}", "", *_table(entry["methods"])]
-    lines += ["", gains_markdown(gains, "Gains of the hybrids (points, mean over seeds)"), ""]
-    lines += ["## Per-seed reports", ""]
-    lines += [f"- seed {s}: [{p}]({p})" for s, p in report["per_seed_reports"].items()]
+    lines += ["", gains_markdown(gains, "Gains of the hybrids (points, mean over runs)"), ""]
+    lines += ["## Per-run reports", ""]
+    lines += [f"- {label}: [{p}]({p})" for label, p in report["per_run_reports"].items()]
     md = out / "report.md"
     write_text_atomic(md, "\n".join(lines) + "\n")
     return md

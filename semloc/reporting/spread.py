@@ -12,6 +12,7 @@ the *difference* and the queries' shared difficulty cancels.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -73,10 +74,11 @@ def _merge(per_seed: Sequence[Mapping]) -> dict:
     return out
 
 
-def aggregate_summaries(per_seed: Mapping[int, Mapping]) -> dict:
-    """The ``methods`` and ``per_condition`` sections of several seeds' reports, each
-    metric as :func:`spread` (``{"mean", "std", "per_seed"}`` in seed order)."""
-    reports = list(per_seed.values())
+def aggregate_summaries(per_run: Mapping[Any, Mapping]) -> dict:
+    """The ``methods`` and ``per_condition`` sections of several runs' reports (seeds,
+    split variants), each metric as :func:`spread` (``{"mean", "std", "per_seed"}``, one
+    value per run in the mapping's order)."""
+    reports = list(per_run.values())
     return {
         "methods": _merge([r["methods"] for r in reports]),
         "per_condition": _merge([r["per_condition"] for r in reports]),
