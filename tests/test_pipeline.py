@@ -343,16 +343,22 @@ def test_seeds_must_be_distinct_non_negative_integers(tmp_path):
     assert load_config(CONFIG)["seeds"] == [0]
 
 
-def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
-    variant = tmp_path / "two-seeds.yaml"
+def _short_quick_run(tmp_path: Path, settings: str) -> tuple[Path, dict]:
+    """A ``--quick`` run of the demo config plus ``settings`` (YAML lines) with a 3-epoch
+    teacher (several runs of it fit a test's budget); returns its folder and records."""
+    variant = tmp_path / "variant.yaml"
     variant.write_text(
-        f"base: {CONFIG}\nseeds: [0, 1]\n"
+        f"base: {CONFIG}\n{settings}"
         # a 3-epoch teacher labels few classes: any confident mask may be a pseudo label
         "segmentation: {min_classes: 1}\n"
         "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
     )
     out = tmp_path / "run"
-    records = run_pipeline(variant, out, quick=True, progress=False)
+    return out, run_pipeline(variant, out, quick=True, progress=False)
+
+
+def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
+    out, records = _short_quick_run(tmp_path, "seeds: [0, 1]\n")
     assert {"data", "split", "seed-0/teacher", "seed-1/search", "report"} <= set(records)
     assert records["seed-1/teacher"]["environment"]["seed"] == 1
     report = json.loads((out / "report.json").read_text())
@@ -377,16 +383,8 @@ def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
 
 
 def test_split_variants_each_cut_their_split_and_the_report_averages_them(tmp_path):
-    variant = tmp_path / "two-variants.yaml"
-    variant.write_text(
-        # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section
-        f"base: {CONFIG}\ndata: {{split_variants: [0, 2], split_gap_m: 15}}\n"
-        # a short teacher labels few classes: any confident mask may be a pseudo label
-        "segmentation: {min_classes: 1}\n"
-        "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
-    )
-    out = tmp_path / "run"
-    records = run_pipeline(variant, out, quick=True, progress=False)
+    # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section
+    out, records = _short_quick_run(tmp_path, "data: {split_variants: [0, 2], split_gap_m: 15}\n")
     assert {"data", "variant-0/split", "variant-2/search", "report"} <= set(records)
     splits = [GeoImageTable.load(out / f"variant-{v}" / "split") for v in (0, 2)]
     assert (splits[0].column("split") != splits[1].column("split")).mean() > 0.2
