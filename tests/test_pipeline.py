@@ -343,14 +343,15 @@ def test_seeds_must_be_distinct_non_negative_integers(tmp_path):
     assert load_config(CONFIG)["seeds"] == [0]
 
 
-def _short_quick_run(tmp_path: Path, settings: str) -> tuple[Path, dict]:
-    """A ``--quick`` run of the demo config plus ``settings`` (YAML lines) with a 3-epoch
-    teacher (several runs of it fit a test's budget); returns its folder and records."""
+def _short_quick_run(tmp_path: Path, settings: str, segmentation: str = "") -> tuple[Path, dict]:
+    """A ``--quick`` run of the demo config plus ``settings`` (YAML lines) and
+    ``segmentation`` fields with a 3-epoch teacher (several runs of it fit a test's
+    budget); returns its folder and records."""
     variant = tmp_path / "variant.yaml"
     variant.write_text(
         f"base: {CONFIG}\n{settings}"
         # a 3-epoch teacher labels few classes: any confident mask may be a pseudo label
-        "segmentation: {min_classes: 1}\n"
+        f"segmentation: {{min_classes: 1{segmentation}}}\n"
         "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
     )
     out = tmp_path / "run"
@@ -400,3 +401,18 @@ def test_split_variants_each_cut_their_split_and_the_report_averages_them(tmp_pa
                 value, abs=1e-4
             )
     assert "Split variant 2" in (out / "report.md").read_text()
+
+
+def test_localization_images_moved_to_the_source_horizon_feed_ld_and_sd(tmp_path):
+    out, records = _short_quick_run(tmp_path, "", ", adjust_localization_horizon: true")
+    localization = Path(records["pseudo_labels"]["outputs"]["localization"])
+    assert localization.name == "localization_adjusted"
+    levels = json.loads((localization / "horizon.json").read_text())
+    assert levels["target_horizon"] == pytest.approx(0.35, abs=0.05)  # the source city's
+    assert levels["source_horizon"] == pytest.approx(0.5, abs=0.1)  # SynthTown's, from masks
+    table = GeoImageTable.load(localization)
+    assert all(p.startswith("rgb/") for p in table.paths())
+    masks = GeoImageTable.load(records["masks"]["outputs"]["table"])
+    assert len(masks) == len(table)
+    store = json.loads(next((out / "stores" / "ld").glob("*.json")).read_text())
+    assert all(str(localization) in p or p.startswith("rgb/") for p in store["paths"])

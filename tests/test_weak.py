@@ -151,6 +151,22 @@ def test_adjust_dataset_moves_the_source_city_horizon(synthtown, tmp_path):
         adjust_dataset(source, 0.5, synthtown.root / "overcast", progress=False)
 
 
+def test_adjust_dataset_moves_images_without_labels_by_the_given_levels(synthtown, tmp_path):
+    # the localization images (thesis Fig. 4.4): no label maps, the levels given
+    photos = synthtown.subset(synthtown.column("traversal") == "overcast")
+    photos = photos.rebased(synthtown.root, photos.absolute(), label_path=[""] * len(photos))
+    with pytest.raises(SemlocInputError, match="label_path"):
+        adjust_dataset(photos, 0.35, tmp_path / "unlevelled", progress=False)
+    out = tmp_path / "adjusted"
+    adjusted = adjust_dataset(photos, 0.35, out, source_horizon=0.5, progress=False)
+    assert len(adjusted) == len(photos) and (adjusted.column("label_path") == "").all()
+    assert not (out / "labels").exists()
+    first = load_rgb(photos.resolve(photos.paths()[0]))
+    expected, _ = adjust_horizon(first, None, 0.5, 0.35)
+    np.testing.assert_array_equal(load_rgb(out / adjusted.paths()[0]), expected)
+    assert not np.array_equal(expected, first)
+
+
 # ------------------------------------------------------------------------------- predict
 def test_predict_masks_outputs_load_and_resume(synthtown, predicted):
     out, model = predicted

@@ -65,6 +65,8 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "source": (str, None),  # labelled source set, relative to the data folder ...
         "source_path": (str, None),  # ... or a folder relative to the config (e.g. CamVid)
         "horizon_adjusted_source": (bool, False),  # Retrained-2: + the source, horizon moved
+        # thesis Fig. 4.4: the localization images moved to the source's horizon (LD and SD)
+        "adjust_localization_horizon": (bool, False),
         "query_traversals": (list, None),  # traversals to pseudo-label (all queries when None)
         "per_traversal": (int, 150),
         "min_classes": (int, 4),  # thesis selection: a picked mask shows at least this many

@@ -203,15 +203,31 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         progress=ctx.progress,
     )
     localization = _localization_table(ctx, _select(ctx, predicted, selected, traversals))
+    # the target's horizon, from the teacher's masks of its images (no target ground truth)
+    target = table_horizon(GeoImageTable.load(predicted), max_images=200)
+    if seg["adjust_localization_horizon"]:
+        localization = _adjusted_localization(ctx, localization, target)
     if not seg["horizon_adjusted_source"]:
         return {"training": str(selected), "localization": localization}
-    # Retrained-2: add the labelled source, its horizon moved to the level the teacher's
-    # masks of the target images show (no target ground truth needed)
-    target = table_horizon(GeoImageTable.load(predicted), max_images=200)
+    # Retrained-2: add the labelled source, its horizon moved to the target's level
     adjusted = ctx.folder / "adjusted_source"
     adjust_dataset(_source_folder(ctx), target, adjusted, progress=ctx.progress)
     build_retrain2(selected, adjusted, ctx.folder / "retrain2", seed=ctx.seed)
     return {"training": str(ctx.folder / "retrain2"), "localization": localization}
+
+
+def _adjusted_localization(ctx: Context, localization: str, level: float) -> str:
+    """The localization images (and their label maps, when every row has one) moved from
+    their horizon ``level`` to the labelled source's, as the thesis did on RobotCar (Fig.
+    4.4): the segmenter then sees the scene layout it learnt on the source, and LD and SD
+    both read these copies. Written once into ``localization_adjusted/``."""
+    from semloc.data.readers import read_dataset
+    from semloc.weak import adjust_dataset, table_horizon
+
+    source = table_horizon(read_dataset(_source_folder(ctx)), max_images=200)
+    folder = ctx.folder / "localization_adjusted"
+    adjust_dataset(localization, source, folder, source_horizon=level, progress=ctx.progress)
+    return str(folder)
 
 
 def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]) -> GeoImageTable:

@@ -160,22 +160,23 @@ def horizon_warp(
 
 def adjust_horizon(
     image: np.ndarray,
-    label: np.ndarray,
+    label: np.ndarray | None,
     source_horizon: float,
     target_horizon: float,
     mode: Mode = "pad",
-) -> tuple[np.ndarray, np.ndarray]:
-    """Move the horizon of an image and its label map from ``source_horizon`` to ``target_horizon``.
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Move the horizon of an image and its label map (None: an image alone) from
+    ``source_horizon`` to ``target_horizon``.
 
     Both keep their size. The image is resampled bilinearly (padding: its edge rows
     repeated), the labels with nearest neighbour (padding: void, 11), through the same
     map (:func:`horizon_warp`), so labels stay aligned with the image. Thesis Fig. 4.4.
     """
-    if image.shape[:2] != label.shape:
+    if label is not None and image.shape[:2] != label.shape:
         raise SemlocInputError(
             f"image {image.shape[:2]} and label map {label.shape} differ in size"
         )
-    height, width = label.shape
+    height, width = image.shape[:2]
     warp = horizon_warp((height, width), source_horizon, target_horizon, mode)
     flags = cv2.WARP_INVERSE_MAP
     image_out = cv2.warpAffine(
@@ -185,6 +186,8 @@ def adjust_horizon(
         flags=flags | cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     )
+    if label is None:
+        return image_out, None
     label_out = cv2.warpAffine(
         np.ascontiguousarray(label, dtype=np.uint8),
         warp,
@@ -204,15 +207,19 @@ def adjust_dataset(
     mode: Mode = "pad",
     progress: bool = True,
 ) -> GeoImageTable:
-    """Write a horizon-adjusted copy of a labelled dataset (thesis Section 3.2, Fig. 4.4).
+    """Write a horizon-adjusted copy of a dataset (thesis Section 3.2, Fig. 4.4): of its
+    images, and of its label maps when every row has one (they stay aligned).
 
     Args:
-        source: a labelled table, or a folder/manifest readable by
-            :func:`~semloc.data.readers.read_dataset` (every row needs ``label_path``).
+        source: a table, or a folder/manifest readable by
+            :func:`~semloc.data.readers.read_dataset`. Without a ``label_path`` on every
+            row only the images are moved (the localization images, Fig. 4.4) and
+            ``source_horizon`` must be given.
         target_horizon: horizon level to move to (e.g. :func:`table_horizon` of the
             localization images' predicted labels, or :func:`horizon_from_pitch`).
-        out: output folder: ``rgb/<path>.png``, ``labels/<path>.png``, ``manifest.csv``
-            (paths relative to ``out``) and ``horizon.json`` (the levels used).
+        out: output folder: ``rgb/<path>.png``, ``labels/<path>.png`` (with labels),
+            ``manifest.csv`` (paths relative to ``out``) and ``horizon.json`` (the levels
+            used).
         source_horizon: the source's horizon level; estimated from its labels when None.
         mode: ``"pad"`` (shift, pad with void) or ``"crop"`` (crop and zoom), see
             :func:`horizon_warp`.
@@ -224,33 +231,38 @@ def adjust_dataset(
     if not isinstance(source, GeoImageTable):
         refuse_same_folder(out, Path(source))
         source = read_dataset(source)
-    require_labels(source, "horizon adjustment")
-    _check_mode(mode)
+    labelled = bool((source.column("label_path") != "").all())
     if source_horizon is None:
+        require_labels(source, "horizon estimation")
         source_horizon = table_horizon(source)
+    _check_mode(mode)
     echo = {
         "source": table_id(source),
         "source_horizon": _check_level("source horizon", source_horizon),
         "target_horizon": _check_level("target horizon", target_horizon),
         "mode": mode,
+        "labels": labelled,
     }
     resume = prepare_output(out, ECHO, echo)
     keys = output_keys(source)
-    images, labels = [f"rgb/{k}" for k in keys], [f"labels/{k}" for k in keys]
+    images = [f"rgb/{k}" for k in keys]
+    labels = [f"labels/{k}" for k in keys] if labelled else [""] * len(keys)
     rows = zip(source.paths(), source.paths("label_path"), images, labels, strict=True)
     with Progress(console=Console(stderr=True), disable=not progress, transient=True) as bar:
         for path, label_path, image_out, label_out in bar.track(list(rows), description="horizon"):
-            if resume and (out / image_out).is_file() and (out / label_out).is_file():
+            written = [out / image_out] + ([out / label_out] if labelled else [])
+            if resume and all(f.is_file() for f in written):
                 continue
             image, label = adjust_horizon(
                 load_rgb(source.resolve(path)),
-                load_label(source.resolve(label_path)),
+                load_label(source.resolve(label_path)) if labelled else None,
                 source_horizon,
                 target_horizon,
                 mode,
             )
             save_png(out / image_out, image)
-            save_png(out / label_out, label)
+            if label is not None:
+                save_png(out / label_out, label)
     adjusted = source.rebased(out, images, label_path=labels)
     adjusted.save(out / "manifest.csv")
     return adjusted
