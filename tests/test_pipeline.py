@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from semloc.cli import main
+from semloc.data.images import load_rgb
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.pipeline import cache, run_pipeline
@@ -20,6 +21,7 @@ from semloc.reporting.pipeline_report import hybrid_gains
 from semloc.reporting.report import compact_summary
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import load_results
+from semloc.weak import adjust_horizon, table_horizon
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "pipeline" / "synthtown.yaml"
@@ -383,9 +385,20 @@ def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
     assert "mean ± standard deviation" in (out / "report.md").read_text()
 
 
-def test_split_variants_each_cut_their_split_and_the_report_averages_them(tmp_path):
+@pytest.fixture(scope="module")
+def variants_run(tmp_path_factory) -> tuple[Path, dict]:
+    """One short ``--quick`` run of two split variants with the localization images moved
+    to the source's horizon: the two features are tested on it (one run fits CI's time)."""
     # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section
-    out, records = _short_quick_run(tmp_path, "data: {split_variants: [0, 2], split_gap_m: 15}\n")
+    return _short_quick_run(
+        tmp_path_factory.mktemp("variants"),
+        "data: {split_variants: [0, 2], split_gap_m: 15}\n",
+        ", adjust_localization_horizon: true",
+    )
+
+
+def test_split_variants_each_cut_their_split_and_the_report_averages_them(variants_run):
+    out, records = variants_run
     assert {"data", "variant-0/split", "variant-2/search", "report"} <= set(records)
     splits = [GeoImageTable.load(out / f"variant-{v}" / "split") for v in (0, 2)]
     assert (splits[0].column("split") != splits[1].column("split")).mean() > 0.2
@@ -403,16 +416,24 @@ def test_split_variants_each_cut_their_split_and_the_report_averages_them(tmp_pa
     assert "Split variant 2" in (out / "report.md").read_text()
 
 
-def test_localization_images_moved_to_the_source_horizon_feed_ld_and_sd(tmp_path):
-    out, records = _short_quick_run(tmp_path, "", ", adjust_localization_horizon: true")
-    localization = Path(records["pseudo_labels"]["outputs"]["localization"])
+def test_localization_images_moved_to_the_source_horizon_feed_ld_and_sd(variants_run):
+    out, records = variants_run
+    localization = Path(records["variant-0/pseudo_labels"]["outputs"]["localization"])
     assert localization.name == "localization_adjusted"
     levels = json.loads((localization / "horizon.json").read_text())
     assert levels["target_horizon"] == pytest.approx(0.35, abs=0.05)  # the source city's
-    assert levels["source_horizon"] == pytest.approx(0.5, abs=0.1)  # SynthTown's, from masks
+    # the images' own level: measured on the teacher's masks (a 3-epoch teacher here)
+    predicted = GeoImageTable.load(out / "variant-0" / "pseudo_labels" / "predicted")
+    assert levels["source_horizon"] == pytest.approx(table_horizon(predicted, max_images=200))
     table = GeoImageTable.load(localization)
-    assert all(p.startswith("rgb/") for p in table.paths())
-    masks = GeoImageTable.load(records["masks"]["outputs"]["table"])
+    assert all(p.startswith(str(localization / "rgb")) for p in table.paths())
+    original = GeoImageTable.load(out / "variant-0" / "pseudo_labels" / "localization")
+    expected, _ = adjust_horizon(
+        load_rgb(original.paths()[0]), None, levels["source_horizon"], levels["target_horizon"]
+    )
+    np.testing.assert_array_equal(load_rgb(table.paths()[0]), expected)
+    masks = GeoImageTable.load(records["variant-0/masks"]["outputs"]["table"])
     assert len(masks) == len(table)
-    store = json.loads(next((out / "stores" / "ld").glob("*.json")).read_text())
-    assert all(str(localization) in p or p.startswith("rgb/") for p in store["paths"])
+    stores = out / "variant-0" / "stores" / "ld"
+    store = json.loads(next(stores.glob("*.json")).read_text())
+    assert all(p.startswith(str(localization / "rgb")) for p in store["paths"])

@@ -226,7 +226,11 @@ def _adjusted_localization(ctx: Context, localization: str, level: float) -> str
 
     source = table_horizon(read_dataset(_source_folder(ctx)), max_images=200)
     folder = ctx.folder / "localization_adjusted"
-    adjust_dataset(localization, source, folder, source_horizon=level, progress=ctx.progress)
+    adjusted = adjust_dataset(
+        localization, source, folder, source_horizon=level, progress=ctx.progress
+    )
+    # absolute paths, as every localization table has: stores and masks match rows by path
+    adjusted.with_absolute_paths(folder).save(folder / "manifest.csv")
     return str(folder)
 
 
@@ -433,7 +437,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("teacher", ("data",), _segmentation_settings("teacher"), _teacher),
     Stage(
         "pseudo_labels",
-        ("split", "teacher"),
+        ("data", "split", "teacher"),  # data: where the labelled source set is
         lambda cfg: {
             "segmentation": cfg["segmentation"],
             "query_traversals": cfg["data"]["query_traversals"],

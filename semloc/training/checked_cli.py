@@ -66,7 +66,7 @@ class CheckedCLI(LightningCLI):
     errors are one :class:`SemlocInputError` line.
 
     Values are checked where they are used first: the tasks and the datamodule check
-    their hyper-parameter ranges when built (``check_values``), the Trainer its own, and
+    their hyper-parameter ranges when built (``check_fields``), the Trainer its own, and
     here the folders the fit will write are created before any training starts."""
 
     def parse_arguments(self, parser: Any, args: Any) -> None:
