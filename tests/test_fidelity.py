@@ -94,8 +94,14 @@ def _variant(folder: Path, base: Path, data: dict, segmentation: dict) -> Path:
 
 def _config(tmp_path: Path, robotcar: Path, **segmentation) -> dict:
     """configs/pipeline/robotcar_seasons.yaml on the fixture, with CI-sized selection and
-    no source set (Retrained-1), merged with ``segmentation``."""
-    ci = {"horizon_adjusted_source": False, "per_traversal": 3, "image_size": None}
+    no source set (Retrained-1, the localization images at their own horizon), merged with
+    ``segmentation``."""
+    ci = {
+        "horizon_adjusted_source": False,
+        "adjust_localization_horizon": False,
+        "per_traversal": 3,
+        "image_size": None,
+    }
     return load_config(_variant(tmp_path, ROBOTCAR, {"path": str(robotcar)}, ci | segmentation))
 
 

@@ -15,6 +15,7 @@ data:
 segmentation:
   source_path: ../../data/CamVid      # labelled source (SegNet layout)
   horizon_adjusted_source: true       # Retrained-2: pseudo labels + CamVid at RobotCar's horizon
+  adjust_localization_horizon: true   # Fig. 4.4: the RobotCar images at CamVid's horizon (LD and SD)
   # Section 3.2: the daytime traversals are pseudo-labelled (not the night ones); each
   # loses its picks from its own queries, so overcast-winter keeps all its other queries
   query_traversals: [dawn, dusk, overcast-summer, overcast-winter, rain, snow, sun]
