@@ -107,11 +107,13 @@ def _cmd_data_synthtown(args: argparse.Namespace) -> None:
 
 
 def _cmd_data_info(args: argparse.Namespace) -> None:
-    from semloc.data.readers import read_dataset
+    from semloc.data.readers import read_dataset, resolve_format
 
-    table = read_dataset(args.path, format=args.format)
+    fmt = resolve_format(args.path, args.format)
+    table = read_dataset(args.path, format=fmt)
     info: dict[str, Any] = {
         "source": table.source,
+        "format": fmt,
         "images": len(table),
         "has_positions": table.has_positions,
         "traversals": table.counts(),
@@ -122,7 +124,7 @@ def _cmd_data_info(args: argparse.Namespace) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    view = Table(title=f"{table.source}: {len(table)} images")
+    view = Table(title=f"{table.source} ({fmt}): {len(table)} images")
     for col in ("traversal", "database", "query", "splits (split/role: n)"):
         view.add_column(col)
     for trav, c in info["traversals"].items():
@@ -163,6 +165,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
         split=args.split,
         role=args.role,
         batch_size=args.batch_size,
+        precision=args.precision,
     )
     for store in stores:
         print(store)
@@ -375,6 +378,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--role", choices=["database", "query"], default=None)
     p.add_argument("--batch-size", type=positive_int, default=32)
+    p.add_argument(
+        "--precision",
+        choices=["fp32", "bf16"],
+        default="fp32",
+        help="fp32: the training numbers; bf16: faster, but it moves descriptors",
+    )
     p.set_defaults(func=_cmd_extract)
 
     p = sub.add_parser("pca", help="add a PCA(+whitening) projection to a NetVLAD checkpoint")

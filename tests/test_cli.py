@@ -131,7 +131,16 @@ def test_segment_adjust_horizon_moves_source_city_to_target(tiny, tmp_path, caps
 
 def test_the_command_line_is_built_without_importing_the_heavy_libraries():
     # `semloc --help` must start fast: torch & co. are imported by the commands that use them
-    heavy = ("torch", "pandas", "scipy", "lightning", "matplotlib", "PIL", "torchmetrics")
+    heavy = (
+        "torch",
+        "pandas",
+        "scipy",
+        "lightning",
+        "matplotlib",
+        "PIL",
+        "torchmetrics",
+        "aiohttp",
+    )
     code = (
         "import sys, semloc.cli as cli; cli.build_parser(); "
         f"print(','.join(m for m in {heavy!r} if m in sys.modules))"

@@ -16,6 +16,7 @@ from semloc.models import (
     sample_local_features,
     soft_assignment_alpha,
 )
+from semloc.models.inference import evaluation_mode, inference_mode, inference_network
 
 
 def _initialised(k: int = 4, dim: int = 8, seed: int = 0) -> NetVLAD:
@@ -188,3 +189,38 @@ def test_pca_dimension_errors_and_state_dict():
     )
     out = net.eval()(torch.rand(2, 3, 64, 64))
     torch.testing.assert_close(out.norm(dim=1), torch.ones(2))
+
+
+# ----------------------------------------------------------------------------- inference
+def _small_net() -> PlaceRecognitionNet:
+    torch.manual_seed(0)
+    backbone = build_backbone("mobilenet_v2", pretrained=None)
+    net = PlaceRecognitionNet(backbone, NetVLAD(4, dim=backbone.out_channels))
+    features = torch.randn(40, backbone.out_channels)
+    net.netvlad.initialise(kmeans_centroids(features, 4), features)
+    return net.train()
+
+
+def test_the_inference_network_gives_the_fp32_descriptors_and_leaves_the_model_alone():
+    net = _small_net()
+    images = torch.rand(40, 3, 64, 80, generator=torch.Generator().manual_seed(1))
+    before = {name: p.clone() for name, p in net.state_dict().items()}
+    with evaluation_mode(net):
+        plain = net(images)
+    fast = inference_network(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+    assert fast.netvlad.assignment.weight.is_contiguous(memory_format=torch.channels_last)
+    with inference_mode(net) as run:
+        folded = run(images)  # 40 images at 64x80: three CPU passes of 18, 18 and 4
+    torch.testing.assert_close(folded, plain, rtol=0, atol=1e-6)
+    assert not torch.equal(folded, plain)  # folding rounds differently: a real other path
+    assert net.training and all(p.is_contiguous() for p in net.parameters())
+    assert all(torch.equal(before[n], p) for n, p in net.state_dict().items())
+    with inference_mode(net, optimised=False) as run:
+        assert torch.equal(run(images), plain)
+    with inference_mode(net, precision="bf16") as run:
+        approximate = run(images)
+    assert approximate.dtype == torch.float32 and not torch.equal(approximate, plain)
+    assert (approximate * plain).sum(dim=1).min() > 0.99  # both L2-normalised
+    with pytest.raises(SemlocInputError, match=r"precision must be one of fp32\|bf16"):
+        inference_mode(net, precision="fp16").__enter__()  # type: ignore[arg-type]

@@ -345,23 +345,18 @@ def test_seeds_must_be_distinct_non_negative_integers(tmp_path):
     assert load_config(CONFIG)["seeds"] == [0]
 
 
-def _short_quick_run(tmp_path: Path, settings: str, segmentation: str = "") -> tuple[Path, dict]:
+def _quick_variant_run(tmp_path: Path, settings: str, segmentation: str = "") -> tuple[Path, dict]:
     """A ``--quick`` run of the demo config plus ``settings`` (YAML lines) and
-    ``segmentation`` fields with a 3-epoch teacher (several runs of it fit a test's
-    budget); returns its folder and records."""
+    ``segmentation`` fields; returns its folder and records."""
     variant = tmp_path / "variant.yaml"
-    variant.write_text(
-        f"base: {CONFIG}\n{settings}"
-        # a 3-epoch teacher labels few classes: any confident mask may be a pseudo label
-        f"segmentation: {{min_classes: 1{segmentation}}}\n"
-        "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 3}}}}}\n"
-    )
+    extra = f"segmentation: {{{segmentation}}}\n" if segmentation else ""
+    variant.write_text(f"base: {CONFIG}\n{settings}{extra}")
     out = tmp_path / "run"
     return out, run_pipeline(variant, out, quick=True, progress=False)
 
 
 def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
-    out, records = _short_quick_run(tmp_path, "seeds: [0, 1]\n")
+    out, records = _quick_variant_run(tmp_path, "seeds: [0, 1]\n")
     assert {"data", "split", "seed-0/teacher", "seed-1/search", "report"} <= set(records)
     assert records["seed-1/teacher"]["environment"]["seed"] == 1
     report = json.loads((out / "report.json").read_text())
@@ -390,10 +385,10 @@ def variants_run(tmp_path_factory) -> tuple[Path, dict]:
     """One short ``--quick`` run of two split variants with the localization images moved
     to the source's horizon: the two features are tested on it (one run fits CI's time)."""
     # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section
-    return _short_quick_run(
+    return _quick_variant_run(
         tmp_path_factory.mktemp("variants"),
         "data: {split_variants: [0, 2], split_gap_m: 15}\n",
-        ", adjust_localization_horizon: true",
+        "adjust_localization_horizon: true",
     )
 
 

@@ -480,7 +480,8 @@ def test_synthtown_manifest_with_positives(tmp_path):
 # --------------------------------------------------------------------- registry
 def test_registry_names_and_errors(tmp_path):
     assert set(READERS) == {"synthtown", "csv", "utm-filenames", "vprbench", "malaga-streetview",
-                            "malaga-downtown", "robotcar-seasons", "camvid"}  # fmt: skip
+                            "malaga-downtown", "robotcar-seasons", "camvid", "pittsburgh", "msls",
+                            "gsv-cities", "paired-folders", "exif-gps"}  # fmt: skip
     with pytest.raises(SemlocInputError, match=r"missing: dataset folder not found"):
         read_dataset(tmp_path / "missing")
     (tmp_path / "junk").mkdir()

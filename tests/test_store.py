@@ -1,5 +1,6 @@
 """Descriptor stores (streamed, atomic, resumable, validated) and extraction into them."""
 
+import json
 from pathlib import Path
 
 import lightning
@@ -11,6 +12,7 @@ from semloc.data.datasets import GeoImageDataset, build_transform
 from semloc.data.readers import read_dataset
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError
+from semloc.models import PlaceRecognitionNet
 from semloc.tasks.extract import extract_store
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -96,6 +98,26 @@ def test_resume_continues_and_equals_uninterrupted_write(tmp_path):
         "ref.json",
         "ref.npy",
     ]
+
+
+def test_progress_is_recorded_at_intervals_and_when_the_block_raises(tmp_path):
+    rows, target = _rows(), tmp_path / "night"
+    progress = target.with_name("night.npy.progress")
+    with (
+        pytest.raises(KeyboardInterrupt),
+        DescriptorStoreWriter(target, N, DIM, _meta(), True, progress_every_s=3600) as w,
+    ):
+        w.write(rows[:2])
+        w.write(rows[2:5])
+        assert not progress.exists()  # not yet: the interval has not passed
+        raise KeyboardInterrupt
+    assert json.loads(progress.read_text())["rows_done"] == 5
+    with DescriptorStoreWriter(target, N, DIM, _meta(), True, progress_every_s=0) as w:
+        assert w.rows_done == 5
+        w.write(rows[5:7])
+        assert json.loads(progress.read_text())["rows_done"] == 7  # every write
+        w.write(rows[7:])
+    np.testing.assert_array_equal(DescriptorStore.open(target).vectors, rows)
 
 
 def test_resume_with_other_metadata_starts_over(tmp_path):
@@ -237,17 +259,17 @@ def test_extract_store_writes_one_store_per_traversal(tiny, checkpoint, tmp_path
 
 def test_extract_store_resumes_an_interrupted_run(tiny, checkpoint, tmp_path, monkeypatch):
     path, module = checkpoint
-    embed = PlaceRecognitionModule.embed
+    forward = PlaceRecognitionNet.forward
     seen: list[int] = []
     interrupt_at = [3]  # the batch on which the first run is interrupted
 
-    def counting_embed(self, batch):
-        seen.append(len(batch["image"]))
+    def counting_forward(self, images):
+        seen.append(len(images))
         if len(seen) == interrupt_at[0]:
             raise Interrupt
-        return embed(self, batch)
+        return forward(self, images)
 
-    monkeypatch.setattr(PlaceRecognitionModule, "embed", counting_embed)
+    monkeypatch.setattr(PlaceRecognitionNet, "forward", counting_forward)
     kwargs = {"traversal": "night", "batch_size": 4, "progress": False}
     with pytest.raises(Interrupt):
         extract_store(path, tiny, tmp_path, **kwargs)

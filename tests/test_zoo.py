@@ -87,6 +87,7 @@ def test_rebuilding_the_tiny_card_reproduces_its_recalls(
 def test_export_load_round_trip_gives_identical_descriptors(tiny_checkpoint, images, tmp_path):
     from semloc.data.datasets import build_transform
     from semloc.data.images import load_rgb
+    from semloc.models.inference import inference_mode
     from semloc.tasks.place_recognition import PlaceRecognitionModule
 
     bundle = tmp_path / "b"
@@ -104,9 +105,12 @@ def test_export_load_round_trip_gives_identical_descriptors(tiny_checkpoint, ima
     transform = build_transform((72, 96))
     batch = torch.stack([transform(image=load_rgb(p))["image"] for p in images])
     with torch.no_grad():
-        expected, first = module.eval().net(batch), module.net(batch[:1])
+        plain = module.eval().net(batch)
+    with inference_mode(module.net) as run:  # the path describe takes: same weights, same bits
+        expected, first = run(batch), run(batch[:1])
     got = model.describe(images)  # paths
     assert torch.equal(got, expected)
+    torch.testing.assert_close(got, plain, rtol=0, atol=1e-6)  # folded BatchNorm: rounding
     arrays = [load_rgb(p) for p in images]
     assert torch.equal(model.describe(arrays), expected)
     assert torch.equal(model.describe(Image.open(images[0])), first)  # same batch, same bits

@@ -260,9 +260,12 @@ def test_localize_many_reads_at_most_one_batch_of_images_ahead():
 
     seen: dict[str, list[tuple[int, int]]] = {role: [] for role in localizer.models}
     for role, model in localizer.models.items():
-        model.net.register_forward_hook(
-            lambda _, inputs, __, role=role: seen[role].append((len(inputs[0]), pulled))
-        )
+
+        def spied(batch, role=role, run=model.run):  # the real forward, its calls recorded
+            seen[role].append((len(batch), pulled))
+            return run(batch)
+
+        model.run = spied  # type: ignore[method-assign]
     results = localizer.localize_many(paths(), batch_size=3)
     assert len(results) == 7
     for role, calls in seen.items():

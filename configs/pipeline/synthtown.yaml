@@ -39,11 +39,12 @@ evaluation:
   radius_m: 25.0
   k: 10
   gallery_rows: 6
-quick:
+quick:                      # checks the wiring, not the numbers
   data: {synthtown: tiny}
   segmentation:
     per_traversal: 3
-    teacher: {overrides: {trainer: {max_epochs: 25}, data: {batch_size: 4}}}
+    min_classes: 1            # a 3-epoch teacher labels few classes: any confident mask counts
+    teacher: {overrides: {trainer: {max_epochs: 3}, data: {batch_size: 4}}}
     retrain: {overrides: {trainer: {max_epochs: 6}, data: {batch_size: 4}}}
   netvlad:                  # tiny's training section is ~27 m long: negatives beyond 12 m
     ld: {overrides: {trainer: {max_epochs: 1, limit_train_batches: 8}, model: {init_args: {tns_m: 12.0}}}}

@@ -12,7 +12,11 @@ disjoint train / val / test along the route, with a guard gap), and serves:
   (the retrieval-validation callback embeds and scores them), then ``labelled``
   (image + label map) in ``labelled_images`` mode where the split has labels. So a
   CamVid fit has only ``labelled`` loaders, and a SynthTown segmentation fit reports
-  mIoU and downstream recall@5 from one validation pass.
+  mIoU and downstream recall@5 from one validation pass. A table with neither splits
+  nor lat/lon (explicit ``positives``, e.g. VPR-Bench) is evaluated whole: it is both
+  the val and the test split, scored by its positives (a fit, or ``resplit``, asks for
+  a geographic cut, which is refused without lat/lon);
+- predict loaders (``semloc predict``): every image, one ordered loader per traversal.
 ``modality`` picks the network input: RGB photographs (LD-VL), colour-coded
 semantic masks (SD-VL), or ``descriptors``: per image, the concatenation of the
 descriptor stores in ``descriptor_stores`` (the [SD ‖ LD] input of Hybrid-VL_FL,
@@ -28,6 +32,7 @@ from pathlib import Path
 from typing import Literal, cast
 
 import lightning as L
+import numpy as np
 import torch
 from lightning.fabric.utilities.data import AttributeDict
 from torch.utils.data import DataLoader, Dataset
@@ -53,6 +58,7 @@ from semloc.errors import (
 )
 
 SPLITS = ("train", "val", "test")
+EVALUATION_SPLITS = ("val", "test")
 DATA_RANGES: dict[str, Check] = {
     "image_size": IMAGE_SIZE,
     "batch_size": integer(1),
@@ -158,6 +164,7 @@ class GeoDataModule(L.LightningDataModule):
         self.descriptors = ConcatenatedDescriptors(descriptor_stores) if descriptor_stores else None
         self.tables: dict[str, tuple[GeoImageTable, GeoImageTable]] = {}
         self.labelled: dict[str, GeoImageTable] = {}
+        self.predict_tables: list[GeoImageTable] = []
 
     # ---------------------------------------------------------------- set-up
     def prepare_data(self) -> None:
@@ -167,24 +174,51 @@ class GeoDataModule(L.LightningDataModule):
 
             generate(self.hparams.generate, self.root, seed=self.hparams.generate_seed)
 
+    def read_table(self) -> GeoImageTable:
+        """The dataset's table as read, its queries restricted to ``query_traversals``."""
+        table = read_dataset(self.root, format=self.hparams.format)
+        if self.hparams.query_traversals:
+            table = table.restrict_queries(self.hparams.query_traversals)
+        return table
+
     def load_table(self) -> GeoImageTable:
-        """The dataset's table with the configured geographic split assigned."""
+        """The dataset's table with the configured geographic split assigned: cut when it
+        has none, re-cut when ``resplit``; refused in one line for a table without lat/lon."""
+        return self._split(self.read_table())
+
+    def _split(self, table: GeoImageTable) -> GeoImageTable:
         hp = self.hparams
-        table = read_dataset(self.root, format=hp.format)
-        if hp.query_traversals:
-            table = table.restrict_queries(hp.query_traversals)
         if hp.resplit or table.needs_split:
             table = assign_geographic_splits(table, gap_m=hp.split_gap_m, variant=hp.split_variant)
         return table
 
     def setup(self, stage: str | None = None) -> None:
-        """Read the table once; cut each split into (database, queries) and labelled rows."""
+        """Read the table once; cut each split into (database, queries) and labelled rows,
+        or, for ``predict``, the table into one table per traversal.
+
+        A table with neither splits nor lat/lon (explicit ``positives``, e.g. VPR-Bench)
+        cannot be cut geographically and needs no cut to be evaluated: unless a fit (or
+        ``resplit``) asks for a cut, refused in one line, the whole table is both the val
+        and the test split, scored by its positives. A fit needs train and val splits.
+        """
+        if stage == "predict":
+            if not self.predict_tables:
+                table = self.read_table()
+                self.predict_tables = [table.select(traversal=t) for t in table.traversals]
+            return
         if self.tables or self.labelled:
             return
-        table = self.load_table()
+        table = self.read_table()
+        asked = stage == "fit" or self.hparams.resplit  # what needs a (new) geographic cut
+        whole = not asked and table.needs_split and not table.has_positions
+        if whole:
+            everything = np.ones(len(table), dtype=bool)
+            splits = {split: everything for split in EVALUATION_SPLITS}
+        else:
+            table = self._split(table)
+            splits = {split: table.rows_of_split(split) for split in SPLITS}
         tuples = self.hparams.train_on == "tuples"
-        for split in SPLITS:
-            rows = table.rows_of_split(split)
+        for split, rows in splits.items():
             if not rows.any():
                 continue
             sub = table.subset(rows)
@@ -197,6 +231,8 @@ class GeoDataModule(L.LightningDataModule):
             labelled = sub.column("label_path") != ""
             if not tuples and labelled.any():
                 self.labelled[split] = sub.subset(labelled)
+        if whole or stage not in (None, "fit"):
+            return
         if tuples and ("train" not in self.tables or "val" not in self.tables):
             raise SemlocInputError(f"{table.source}: needs non-empty train and val splits")
         if not tuples and ("train" not in self.labelled or not self.loader_roles("val")):
@@ -305,6 +341,11 @@ class GeoDataModule(L.LightningDataModule):
 
     def test_dataloader(self) -> list[DataLoader]:
         return self.evaluation_loaders("test")
+
+    def predict_dataloader(self) -> list[DataLoader]:
+        """One ordered loader per traversal of the table (:attr:`predict_tables`), every
+        image in table order: what ``semloc predict`` describes, one store per loader."""
+        return [self.loader(table) for table in self.predict_tables]
 
 
 def attached_datamodule(trainer: L.Trainer) -> GeoDataModule:

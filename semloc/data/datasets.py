@@ -80,18 +80,21 @@ class GeoImageDataset(Dataset):
         self.transform = transform
         self.modality = modality
         self.mask_dir = Path(mask_dir) if mask_dir is not None else None
+        # plain lists: a pandas row look-up per image cost 0.3 ms (a quarter of its decoding)
+        self._paths: list[str] = table.df["path"].tolist()
+        self._label_paths: list[str] = table.df["label_path"].tolist()
 
     def __len__(self) -> int:
         return len(self.table)
 
     def read(self, index: int) -> np.ndarray:
         """The (H, W, 3) uint8 network input of row ``index`` before the transform."""
-        row = self.table.df.iloc[index]
+        path = self._paths[index]
         if self.modality == "rgb":
-            return load_rgb(self.table.resolve(row["path"]))
+            return load_rgb(self.table.resolve(path))
         if self.mask_dir is not None:
-            return colorize(load_label(mask_path(self.mask_dir, row["path"], self.table.root)))
-        return colorize(load_label(self.table.resolve(row["label_path"])))
+            return colorize(load_label(mask_path(self.mask_dir, path, self.table.root)))
+        return colorize(load_label(self.table.resolve(self._label_paths[index])))
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor | int]:
         return {"image": self.transform(image=self.read(index))["image"], "index": index}

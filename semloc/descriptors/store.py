@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -80,6 +81,9 @@ def _sidecar_meta(n: int, dim: int, meta: dict[str, Any], where: Path) -> dict[s
     return full
 
 
+PROGRESS_EVERY_S = 5.0  # seconds between progress records of a resumable writer
+
+
 class DescriptorStoreWriter:
     """Write a store of ``n`` rows of ``dim`` float32 values, streamed, atomically on success.
 
@@ -96,6 +100,12 @@ class DescriptorStoreWriter:
     ``<name>.npy.progress`` (rows done + a fingerprint of the metadata), and a later
     writer with identical metadata starts at :attr:`rows_done` instead of 0. A
     mismatching or unreadable partial state is discarded and the write starts over.
+
+    The progress file is brought up to date at most every ``progress_every_s`` seconds
+    and when the block raises (rows flushed first), not after every batch: 0.12 instead
+    of 0.22 ms per 20,480-d row here (``benchmarks/results/extract.json``), more on slow
+    disks, where each flush waits for the writes. A killed process loses at most those
+    seconds of work.
     """
 
     def __init__(
@@ -105,11 +115,14 @@ class DescriptorStoreWriter:
         dim: int,
         meta: dict[str, Any],
         resume: bool = False,
+        progress_every_s: float = PROGRESS_EVERY_S,
     ) -> None:
         self.npy_path, self.json_path = store_files(path)
         self.tmp_path = self.npy_path.with_name(self.npy_path.name + ".tmp")
         self.progress_path = self.npy_path.with_name(self.npy_path.name + ".progress")
         self.n, self.dim, self.resume = int(n), int(dim), resume
+        self.progress_every_s = progress_every_s
+        self._saved_at = time.monotonic()
         self.meta = _sidecar_meta(self.n, self.dim, meta, self.npy_path)
         self._fingerprint = _fingerprint(self.meta)
         self.rows_done = 0
@@ -171,11 +184,17 @@ class DescriptorStoreWriter:
             raise SemlocInputError(f"{self.npy_path}: NaN or infinite descriptor in row {row}")
         self._array[self.rows_done : end] = rows
         self.rows_done = end
-        if self.resume:
-            self._array.flush()  # the rows must be on disk before the progress file says so
-            write_json_atomic(
-                self.progress_path, {"rows_done": end, "fingerprint": self._fingerprint}
-            )
+        if self.resume and time.monotonic() - self._saved_at >= self.progress_every_s:
+            self._save_progress()
+
+    def _save_progress(self) -> None:
+        """Flush the rows, then record how many there are (never the other way round)."""
+        assert self._array is not None
+        self._array.flush()
+        write_json_atomic(
+            self.progress_path, {"rows_done": self.rows_done, "fingerprint": self._fingerprint}
+        )
+        self._saved_at = time.monotonic()
 
     # ---------------------------------------------------------- partial state
     def _open_partial(self) -> bool:
@@ -198,9 +217,9 @@ class DescriptorStoreWriter:
             path.unlink(missing_ok=True)
 
     def _abort(self) -> None:
-        """Keep the flushed partial state when resumable, else delete it."""
+        """Keep the partial state (flushed and recorded) when resumable, else delete it."""
         if self.resume and self._array is not None:
-            self._array.flush()
+            self._save_progress()
             self._array = None
         else:
             self._remove_temporaries()

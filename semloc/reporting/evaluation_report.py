@@ -17,11 +17,11 @@ from semloc.data.synthtown import save_contact_sheets
 from semloc.data.table import GeoImageTable
 from semloc.reporting.pipeline_report import (
     Outcomes,
-    gain_cell,
     headline_outcomes,
+    interval_table,
     panel_masks,
 )
-from semloc.reporting.report import MISSING, write_report
+from semloc.reporting.report import write_report
 from semloc.reporting.spread import paired_bootstrap_ci
 from semloc.retrieval.evaluation import rank_methods, score_methods
 
@@ -60,21 +60,17 @@ def comparisons_markdown(comparisons: Mapping) -> str:
     labels = sorted(
         {text for panels in comparisons.values() for entries in panels.values() for text in entries}
     )
-    lines = [
-        "## Differences between the methods",
-        "",
+    rows = [
+        (method, panel, [entries.get(text) for text in labels])
+        for method, panels in comparisons.items()
+        for panel, entries in panels.items()
+    ]
+    intro = (
         "Points of the method minus the best other method of the panel; [95 % paired "
         "bootstrap interval over the queries]. An interval that holds 0 is no evidence of a "
-        "difference.",
-        "",
-        "| Method | Queries | " + " | ".join(labels) + " |",
-        "|---" * (2 + len(labels)) + "|",
-    ]
-    for method, panels in comparisons.items():
-        for panel, entries in panels.items():
-            cells = [gain_cell(entries[text]) if text in entries else MISSING for text in labels]
-            lines.append(f"| {method} | {panel} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        "difference."
+    )
+    return interval_table("Differences between the methods", intro, "Method", labels, rows)
 
 
 def evaluate_and_report(

@@ -12,7 +12,7 @@ its headline (Section 4.6), with a paired bootstrap 95 % interval over the test 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -104,24 +104,41 @@ def gains_markdown(gains: Mapping, title: str) -> str:
     """The gains table: points over the better input and the best single method."""
     labels = [label for _, _, label in HEADLINE]
     header = [f"{label} vs {over}" for over in ("better input", "best single") for label in labels]
+    keys = [f"{label} over {over}" for over in ("inputs", "best_single") for label in labels]
+    rows = [
+        (name, panel, [g.get(key) for key in keys])
+        for name, by_panel in gains.items()
+        for panel, g in by_panel.items()
+    ]
+    intro = (
+        "Points of the hybrid minus the named method; [95 % paired bootstrap interval "
+        "over the test queries]. An interval that holds 0 is no evidence of a gain."
+    )
+    return interval_table(title, intro, "Hybrid", header, rows)
+
+
+def interval_table(
+    title: str,
+    intro: str,
+    first_column: str,
+    header: Sequence[str],
+    rows: Iterable[tuple[str, str, Sequence[Mapping | None]]],
+) -> str:
+    """A markdown table of differences in points with their intervals (:func:`gain_cell`).
+
+    One row per ``(name, panel, cells)``; a cell of None is shown as missing.
+    """
     lines = [
         f"## {title}",
         "",
-        "Points of the hybrid minus the named method; [95 % paired bootstrap interval "
-        "over the test queries]. An interval that holds 0 is no evidence of a gain.",
+        intro,
         "",
-        "| Hybrid | Queries | " + " | ".join(header) + " |",
+        f"| {first_column} | Queries | " + " | ".join(header) + " |",
         "|---" * (2 + len(header)) + "|",
     ]
-    for name, by_panel in gains.items():
-        for panel, g in by_panel.items():
-            cells = [
-                g.get(f"{label} over {over}")
-                for over in ("inputs", "best_single")
-                for label in labels
-            ]
-            text = [MISSING if c is None else gain_cell(c) for c in cells]
-            lines.append(f"| {name} | {panel} | " + " | ".join(text) + " |")
+    for name, panel, cells in rows:
+        text = [MISSING if c is None else gain_cell(c) for c in cells]
+        lines.append(f"| {name} | {panel} | " + " | ".join(text) + " |")
     return "\n".join(lines)
 
 

@@ -22,8 +22,6 @@ import os
 from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from semloc.data.table import GeoImageTable
@@ -331,6 +329,9 @@ def plot_w_ablation(
     """
     if not curve:
         raise SemlocInputError(f"{target_png}: nothing to plot (empty W curve)")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # only when plotting
+    from matplotlib.figure import Figure
+
     ws = sorted(curve, key=float)
     fig = Figure(figsize=(5.0, 3.6), layout="constrained")
     FigureCanvasAgg(fig)

@@ -6,7 +6,10 @@ return the batch's descriptors, which the
 :class:`~semloc.callbacks.RetrievalValidation` callback collects to compute recall,
 so any task that can embed a batch is selected by downstream localization
 recall@5. Other roles go to :meth:`RetrievalTask.evaluate_batch`, which a task that
-scores them itself (segmentation: mIoU on ``labelled`` images) overrides.
+scores them itself (segmentation: mIoU on ``labelled`` images) overrides. The predict
+step returns the descriptors with the table rows they describe, which
+:class:`~semloc.callbacks.prediction_writer.DescriptorPredictionWriter` writes into
+descriptor stores (``semloc predict``).
 """
 
 from __future__ import annotations
@@ -68,3 +71,11 @@ class RetrievalTask(L.LightningModule):
         self, batch: dict, batch_idx: int, dataloader_idx: int = 0
     ) -> torch.Tensor | None:
         return self._step(batch, batch_idx, "test", dataloader_idx)
+
+    def predict_step(
+        self, batch: dict, batch_idx: int, dataloader_idx: int = 0
+    ) -> dict[str, torch.Tensor]:
+        """``{"descriptors": (N, D) float32, "index": (N,) rows of the loader's table}``:
+        the rows travel with their descriptors, so a writer can check it stores them in
+        table order."""
+        return {"descriptors": self.embed(batch).float(), "index": batch["index"]}

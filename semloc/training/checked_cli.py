@@ -9,6 +9,10 @@ and exit code 2 — and leaves the full usage to ``--help``. :func:`check_argume
 the same parse without building anything, so that the pipeline refuses a bad training
 section before its first stage.
 
+``predict`` also takes ``--out``, the folder of the descriptor stores it writes (one per
+traversal, through :class:`~semloc.callbacks.prediction_writer.DescriptorPredictionWriter`),
+and holds no predictions in memory (``return_predictions`` false).
+
 Imported only when a Lightning command runs (it imports Lightning).
 """
 
@@ -26,6 +30,7 @@ import lightning as L
 from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.cli import LightningCLI
 
+from semloc.callbacks.prediction_writer import DescriptorPredictionWriter
 from semloc.data.datamodule import GeoDataModule
 from semloc.errors import SemlocInputError
 
@@ -67,7 +72,22 @@ class CheckedCLI(LightningCLI):
 
     Values are checked where they are used first: the tasks and the datamodule check
     their hyper-parameter ranges when built (``check_fields``), the Trainer its own, and
-    here the folders the fit will write are created before any training starts."""
+    here the folders the fit will write are created before any training starts. ``predict``
+    writes its descriptor stores into ``--out`` and prints their paths."""
+
+    def _prepare_subcommand_parser(self, klass: type, subcommand: str, **kwargs: Any) -> Any:
+        """LightningCLI's parser of ``subcommand``, with the store folder of ``predict``
+        (LightningCLI has no public hook for an argument of one subcommand only)."""
+        parser = super()._prepare_subcommand_parser(klass, subcommand, **kwargs)
+        if subcommand == "predict":
+            parser.add_argument(
+                "--out",
+                type=str,
+                required=True,
+                help="folder of the descriptor stores, one per traversal (as semloc extract)",
+            )
+            parser.set_defaults(return_predictions=False)  # written, not held
+        return parser
 
     def parse_arguments(self, parser: Any, args: Any) -> None:
         try:
@@ -87,6 +107,16 @@ class CheckedCLI(LightningCLI):
         _require_writable("trainer.default_root_dir", self.trainer.default_root_dir)
         if self.trainer.logger is not None and self.trainer.logger.save_dir is not None:
             _require_writable("trainer.logger.save_dir", self.trainer.logger.save_dir)
+        if self.subcommand == "predict":
+            out = self.config.predict.out
+            _require_writable("out", out)
+            self.store_writer = DescriptorPredictionWriter(out)
+            self.trainer.callbacks.append(self.store_writer)  # type: ignore[attr-defined]
+
+    def after_predict(self) -> None:
+        """Print the stores written, one path a line, as ``semloc extract`` does."""
+        for store in self.store_writer.stores:
+            print(store)
 
 
 def _require_writable(field: str, folder: str | os.PathLike) -> None:

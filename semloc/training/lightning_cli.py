@@ -1,5 +1,9 @@
 """``semloc fit|validate|test|predict``: Lightning's own CLI over any semloc task.
 
+``semloc predict --config <fit config> --ckpt_path C --out DIR`` writes one descriptor
+store per traversal of ``data.root``, in the format of ``semloc extract``
+(:class:`~semloc.callbacks.prediction_writer.DescriptorPredictionWriter`).
+
 Its own module so that the command line (:mod:`semloc.cli`) and the pipeline's training
 stages (:mod:`semloc.pipeline.training`) both import it without importing each other.
 

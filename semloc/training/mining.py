@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from semloc.errors import SemlocInputError
 from semloc.geo import radius_neighbours
-from semloc.models.inference import batch_images, evaluation_mode
+from semloc.models.inference import batch_images, inference_mode
 
 PositiveMode = Literal["gps_nearest", "descriptor_nearest"]
 POSITIVE_MODES = ("gps_nearest", "descriptor_nearest")
@@ -291,9 +291,9 @@ def compute_descriptors(model: nn.Module, loader: Iterable[object]) -> Tensor:
     model's previous train/eval modes afterwards; for the mining cache.
     """
     chunks: list[Tensor] = []
-    with evaluation_mode(model) as device:
+    with inference_mode(model) as run:
         for batch in loader:
-            chunks.append(model(batch_images(batch).to(device)).float().cpu())
+            chunks.append(run(batch_images(batch)))
     if not chunks:
         raise SemlocInputError("compute_descriptors: the loader yielded no batches")
     return torch.cat(chunks)

@@ -5,6 +5,9 @@
 - :class:`Localizer` (``semloc.zoo.localizer``): a localizer bundle (segmentation + LD + SD
   models, fusion settings, the prior map's descriptors, indexes and table) ->
   ``Localizer.load(bundle).localize(image)``;
+- :func:`describe_semantic` (``semloc.zoo.semantic``): RGB images -> SD descriptors with a
+  segmentation bundle and an SD bundle (segment, colour-code, describe), the SD branch of
+  the localizer;
 - :func:`export_checkpoint`, :func:`export_network` (``semloc.zoo.export``) and
   :func:`export_localizer` (``semloc.zoo.localizer``) write bundles;
 - ``semloc.zoo.cards``: the model cards of ``zoo/``.
@@ -20,6 +23,7 @@ _EXPORTS = {
     "load": "semloc.zoo.model",
     "ZooModel": "semloc.zoo.model",
     "SegmentationModel": "semloc.zoo.model",
+    "describe_semantic": "semloc.zoo.semantic",
     "export_checkpoint": "semloc.zoo.export",
     "export_network": "semloc.zoo.export",
     "Localizer": "semloc.zoo.localizer",

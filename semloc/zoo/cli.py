@@ -1,8 +1,8 @@
-"""``semloc export``, ``semloc localize`` and ``semloc zoo list|info|fetch``.
+"""``semloc export``, ``semloc localize``, ``semloc serve`` and ``semloc zoo list|info|fetch``.
 
 :func:`add_zoo_commands` adds them to the ``semloc`` parser; handlers import the heavy
-modules (torch, faiss) only when they run. Errors are :class:`SemlocInputError`, which
-the ``semloc`` entry point prints as one line (exit code 2).
+modules (torch, faiss, aiohttp) only when they run. Errors are :class:`SemlocInputError`,
+which the ``semloc`` entry point prints as one line (exit code 2).
 """
 
 from __future__ import annotations
@@ -84,6 +84,12 @@ def _cmd_localize(args: argparse.Namespace) -> None:
         _print_table(path, result)
 
 
+def _cmd_serve(args: argparse.Namespace) -> None:
+    from semloc.zoo.serve import serve
+
+    serve(args.bundle, host=args.host, port=args.port, max_mb=args.max_mb)
+
+
 def _cmd_zoo_list(args: argparse.Namespace) -> None:
     from semloc.zoo.cards import list_cards
 
@@ -116,7 +122,8 @@ def _cmd_zoo_fetch(args: argparse.Namespace) -> None:
 
 
 def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
-    """Add ``export``, ``localize`` and ``zoo list|info|fetch`` to the subparsers ``sub``.
+    """Add ``export``, ``localize``, ``serve`` and ``zoo list|info|fetch`` to the subparsers
+    ``sub``.
 
     Numeric options name their argument type (``type="positive_int"``): ``semloc.cli``
     registers these range-checked types with its parsers (a lower layer cannot import it)."""
@@ -153,6 +160,15 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
         "--k", type="positive_int", default=5, help="matches to report (<= the bundle's K)"
     )
     p.set_defaults(func=_cmd_localize)
+
+    p = sub.add_parser("serve", help="a warm HTTP localization service over one localizer bundle")
+    p.add_argument("--bundle", required=True, help="localizer bundle folder or card name")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    p.add_argument("--port", type="non_negative_int", default=8765, help="0: pick a free port")
+    p.add_argument(
+        "--max-mb", type="positive_float", default=20.0, help="largest request body (413 above)"
+    )
+    p.set_defaults(func=_cmd_serve)
 
     zoo = sub.add_parser("zoo", help="the model cards of zoo/")
     zsub = zoo.add_subparsers(dest="zoo_command", required=True, parser_class=parser_class)

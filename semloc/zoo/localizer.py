@@ -43,7 +43,6 @@ from torch import Tensor
 
 from semloc import __version__
 from semloc.data.images import load_rgb
-from semloc.data.palette import colorize
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import (
@@ -69,6 +68,7 @@ from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bund
 from semloc.zoo.cards import resolve_bundle
 from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
 from semloc.zoo.preprocess import ImageInput, image_arrays, image_chunks
+from semloc.zoo.semantic import BATCH_SIZE, describe_semantic_batch
 
 LOCALIZER_FORMAT = "semloc-zoo-localizer/1"
 LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
@@ -79,8 +79,6 @@ LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
 SPEC_KEYS = ("format", "name", "models", "fusion", "map")
 METHODS = ("ld", "sd")
 THUMB_COLUMNS = 32
-BATCH_SIZE = 32
-"""Images read and described at a time (the map when exporting, the queries when localizing)."""
 
 
 @dataclass(frozen=True)
@@ -125,16 +123,17 @@ class Localization:
 
 # ------------------------------------------------------------------------- describing
 def _describe_batch(
-    segmenter: SegmentationModel,
+    segmenter: ZooModel,
     ld: ZooModel,
     sd: ZooModel,
     images: ImageInput,
     fusion: ZooModel | None,
 ) -> dict[str, np.ndarray]:
-    """The descriptors of one batch of images (see :func:`describe_queries`)."""
+    """The descriptors of one batch of images (see :func:`describe_queries`); the SD branch
+    is :func:`~semloc.zoo.semantic.describe_semantic_batch` on the same photographs."""
     photos = images if isinstance(images, Tensor) else image_arrays(images, "rgb")
-    masks = [colorize(labels) for labels in segmenter.segment(photos)]
-    out = {"ld": ld.describe(photos).numpy(), "sd": sd.describe(masks).numpy()}
+    semantic = describe_semantic_batch(segmenter, sd, photos)
+    out = {"ld": ld.describe(photos).numpy(), "sd": semantic}
     if fusion is not None:
         out["fused"] = fusion.describe(np.concatenate([out["sd"], out["ld"]], axis=1)).numpy()
     return out
@@ -149,14 +148,13 @@ def describe_queries(
     batch_size: int = BATCH_SIZE,
 ) -> dict[str, np.ndarray]:
     """``{"ld", "sd"[, "fused"]}`` descriptors ``(B, D)`` of images: LD on the photographs,
-    SD on their colour-coded segmentations, the fusion network on ``[SD || LD]``.
+    SD on their colour-coded segmentations (:func:`~semloc.zoo.semantic.describe_semantic`),
+    the fusion network on ``[SD || LD]``.
 
     The images (any iterable of them, a generator of paths too) are read, segmented and
     described ``batch_size`` at a time (:func:`~semloc.zoo.preprocess.image_chunks`): only
     the descriptors of all of them are held together.
     """
-    if not isinstance(segmenter, SegmentationModel):
-        raise SemlocInputError(f"{segmenter.path}: not a segmentation bundle")
     chunks = [
         _describe_batch(segmenter, ld, sd, batch, fusion)
         for batch in image_chunks(images, batch_size)

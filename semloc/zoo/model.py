@@ -16,6 +16,7 @@ refused in one line instead of allocating without bound or describing wrongly.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
@@ -38,7 +39,7 @@ from semloc.errors import (
     one_of,
     optional,
 )
-from semloc.models.inference import evaluation_mode
+from semloc.models.inference import batch_runner, inference_network, module_device
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.zoo.architectures import ARCHITECTURES, build_network
 from semloc.zoo.bundle import SHA256, read_yaml, verify_bundle
@@ -104,6 +105,7 @@ class ZooModel(nn.Module):
         self.spec = spec
         self.training_config = training
         self.path = path
+        self._inference: tuple[tuple, Callable[[Tensor], Tensor]] | None = None
         self.eval()
 
     @property
@@ -145,11 +147,20 @@ class ZooModel(nn.Module):
             raise SemlocInputError(f"{self.path}: model.yaml gives no input.image_size")
         return image_batch(inputs, self.image_size, self.modality)
 
+    def run(self, batch: Tensor) -> Tensor:
+        """The network's float32 CPU outputs for a prepared batch, through an
+        :func:`~semloc.models.inference.inference_network` copy (BatchNorm folded,
+        channels-last: the same numbers up to float rounding, several times faster on
+        CPU). The copy is built on first use and again whenever the weights change in
+        place or move to another device, so it never answers with stale weights."""
+        key = (module_device(self.net), tuple(p._version for p in self.net.parameters()))
+        if self._inference is None or self._inference[0] != key:
+            self._inference = key, batch_runner(inference_network(self.net))
+        return self._inference[1](batch)
+
     def describe(self, inputs: ImageInput) -> Tensor:
         """``(B, descriptor_dim)`` float32 descriptors of ``inputs`` (on the CPU)."""
-        batch = self.preprocess(inputs)
-        with evaluation_mode(self) as device:
-            return self.net(batch.to(device)).float().cpu()
+        return self.run(self.preprocess(inputs))
 
 
 class SegmentationModel(ZooModel):
@@ -157,9 +168,7 @@ class SegmentationModel(ZooModel):
 
     def probabilities(self, images: ImageInput) -> Tensor:
         """Softmax class probabilities ``(B, C, H, W)`` at the network's input size."""
-        batch = self.preprocess(images)
-        with evaluation_mode(self) as device:
-            return self.net(batch.to(device)).softmax(dim=1).float().cpu()
+        return self.run(self.preprocess(images)).softmax(dim=1)
 
     def describe(self, images: ImageInput) -> Tensor:
         """The class-ratio pyramid (thesis Eq. 3.1) of the soft segmentation, as in training."""

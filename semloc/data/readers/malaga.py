@@ -108,7 +108,7 @@ def load_mat(path: Path) -> dict[str, np.ndarray]:
         data = scipy.io.loadmat(path)
     except NotImplementedError:  # scipy's answer to a v7.3 (HDF5) file
         return _load_mat_hdf5(path)
-    except (MatReadError, ValueError, OSError, TypeError) as exc:
+    except (MatReadError, ValueError, OSError, TypeError, IndexError) as exc:  # IndexError: < 128 B
         raise SemlocInputError(f"{path}: not a readable MATLAB .mat file ({exc})") from None
     return {k: v for k, v in data.items() if not k.startswith("__")}
 

@@ -19,9 +19,11 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-import numpy as np
-
-from semloc.data.readers.common import list_images, relative_posix, require_dataset_dir
+from semloc.data.readers.common import (
+    explicit_positives_table,
+    list_images,
+    require_dataset_dir,
+)
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 
@@ -66,12 +68,4 @@ def read_vprbench(root: str | Path) -> GeoImageTable:
     queries = list_images(root / "query")
     refs = list_images(root / "ref")
     gt = read_ground_truth(root / GROUND_TRUTH, len(queries), len(refs))
-    q_paths = [relative_posix(p, root) for p in queries]
-    r_paths = [relative_posix(p, root) for p in refs]
-    records = [
-        {"path": p, "traversal": trav, "role": role, "frame": i, "lat": np.nan, "lon": np.nan}
-        for trav, role, paths in (("ref", "database", r_paths), ("query", "query", q_paths))
-        for i, p in enumerate(paths)
-    ]
-    positives = {p: [r_paths[j] for j in gt.get(i, [])] for i, p in enumerate(q_paths)}
-    return GeoImageTable.from_records(records, root=root, positives=positives, source=str(root))
+    return explicit_positives_table(root, queries, refs, gt)

@@ -1,0 +1,231 @@
+"""`semloc extract` speed: the plain network against the optimised inference path.
+
+One run, one checkpoint, one dataset (SynthTown ``small``, every image of every
+traversal, MobileNetV2 + NetVLAD at 120x160): each variant writes its stores with
+:func:`semloc.tasks.extract.extract_store` and is timed end to end (decoding,
+forward passes, store writing), best of ``--repeats``:
+
+- ``old``: the plain network, whole batches (``optimised=False``), fp32;
+- ``new``: :func:`semloc.models.inference.inference_network` (BatchNorm folded,
+  channels-last) in cache-sized CPU passes, fp32;
+- ``new_bf16``: the same under bf16 autocast (``--precision bf16``).
+
+Beside the speed:
+
+- the largest absolute difference of every variant's descriptors from the old path
+  (the fp32 path must be identical up to float rounding);
+- Recall@1/5/10 on the test split (all query conditions against the overcast
+  reference), so a faster variant that moves the ranking shows by how much;
+- ``changes``: forward passes alone (no decoding, no store), one change at a time, so
+  each one's share of the speed-up shows; ``store_write_ms_per_row``: the store writer
+  alone, with the old progress policy (flush after every batch) and the new one (every
+  few seconds), which both extraction variants above use.
+
+The checkpoint is a short ``semloc fit`` of configs/netvlad/synthtown_rgb.yaml
+(``--train-batches`` steps): speed does not depend on how long it trained.
+
+Writes benchmarks/results/extract.json.
+Usage: python scripts/bench_extract.py [--repeats N] [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from semloc.cli import main as semloc_main
+from semloc.data.datamodule import GeoDataModule
+from semloc.descriptors.store import PROGRESS_EVERY_S, DescriptorStore, DescriptorStoreWriter
+from semloc.io import write_json_atomic
+from semloc.models.inference import inference_network
+from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import exact_search
+from semloc.tasks.extract import extract_store
+from semloc.tasks.place_recognition import PlaceRecognitionModule
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
+DATABASE = "overcast-reference"
+# name: (precision, optimised)
+VARIANTS = {"old": ("fp32", False), "new": ("fp32", True), "new_bf16": ("bf16", True)}
+
+
+def checkpoint(data: Path, work: Path, train_batches: int) -> Path:
+    """A short `semloc fit` (one epoch of ``train_batches`` steps); its last checkpoint."""
+    runs = work / "fit"
+    last = runs / "synthtown_rgb" / "version_0" / "checkpoints" / "last.ckpt"
+    if last.is_file():
+        return last
+    code = semloc_main(
+        [
+            "fit",
+            "--config",
+            str(CONFIG),
+            f"--data.root={data}",
+            "--trainer.max_epochs=1",
+            f"--trainer.limit_train_batches={train_batches}",
+            f"--trainer.default_root_dir={runs}",
+            f"--trainer.logger.init_args.save_dir={runs}",
+            "--trainer.logger.init_args.version=0",
+            f"--model.init_args.centroids_cache={runs / 'centroids.pt'}",
+        ]
+    )
+    if code != 0:
+        raise SystemExit(f"semloc fit failed with exit code {code}")
+    return last
+
+
+def timed_extract(ckpt: Path, data: Path, out: Path, precision: str, optimised: bool) -> float:
+    """Seconds for a fresh extraction of every image (stores written from scratch)."""
+    shutil.rmtree(out, ignore_errors=True)
+    start = time.perf_counter()
+    extract_store(
+        ckpt,
+        data,
+        out,
+        batch_size=64,
+        progress=False,
+        precision=precision,  # type: ignore[arg-type]
+        optimised=optimised,
+    )
+    return time.perf_counter() - start
+
+
+def descriptors(out: Path) -> dict[str, np.ndarray]:
+    """``{image path: descriptor}`` of every store in ``out``."""
+    rows: dict[str, np.ndarray] = {}
+    for npy in sorted(out.glob("*.npy")):
+        store = DescriptorStore.open(npy)
+        rows.update(zip(store.meta["paths"], np.asarray(store.vectors), strict=True))
+    return rows
+
+
+def test_recall(rows: dict[str, np.ndarray], data: Path) -> dict[str, float]:
+    """Recall@1/5/10 of the test split's queries against its overcast reference."""
+    dm = GeoDataModule(str(data), image_size=(120, 160))
+    dm.setup()
+    database, queries = dm.split("test")
+    db = np.stack([rows[p] for p in database.paths()])
+    q = np.stack([rows[p] for p in queries.paths()])
+    ranked = exact_search(q, db, k=10).indices
+    result = evaluate(ranked, queries, database, ns=(1, 5, 10))
+    return {f"recall@{n}": result["recall@N"][n] for n in (1, 5, 10)}
+
+
+def forward_changes(ckpt: Path, repeats: int) -> dict[str, float]:
+    """Images/s of the forward passes alone (512 random 120x160 images), one change at a
+    time: layout, BatchNorm folding, images per pass."""
+    net = PlaceRecognitionModule.load_from_checkpoint(ckpt, map_location="cpu").net.eval()
+    images = torch.rand(512, 3, 120, 160, generator=torch.Generator().manual_seed(0))
+    last = images.contiguous(memory_format=torch.channels_last)
+    laid_out = copy.deepcopy(net).to(memory_format=torch.channels_last)
+    folded = inference_network(net)
+    cases = {
+        "plain, 64 per pass": (net, images, 64),
+        "channels-last, 64 per pass": (laid_out, last, 64),
+        "channels-last + folded BatchNorm, 64 per pass": (folded, last, 64),
+        "channels-last + folded BatchNorm, 16 per pass": (folded, last, 16),
+    }
+    speeds = {}
+    with torch.no_grad():
+        for name, (model, batch, per_pass) in cases.items():
+            model(batch[:per_pass])  # warm-up
+            best = float("inf")
+            for _ in range(repeats):
+                start = time.perf_counter()
+                for chunk in batch.split(per_pass):
+                    model(chunk)
+                best = min(best, time.perf_counter() - start)
+            speeds[name] = round(len(batch) / best, 1)
+    return speeds
+
+
+def store_write_ms_per_row(work: Path, rows: int, dim: int, batch: int = 64) -> dict[str, float]:
+    """Milliseconds per row of a resumable store write, progress recorded after every batch
+    (the old policy) or every PROGRESS_EVERY_S seconds (the new one)."""
+    vectors = np.random.default_rng(0).standard_normal((rows, dim), dtype=np.float32)
+    meta = {
+        **dict.fromkeys(("model_id", "model_hash", "modality", "traversal", "normalisation"), "-"),
+        "paths": [str(i) for i in range(rows)],
+    }
+    speeds = {}
+    for name, every in (("every batch", 0.0), (f"every {PROGRESS_EVERY_S:g} s", PROGRESS_EVERY_S)):
+        target = work / "store-write" / "rows"
+        shutil.rmtree(target.parent, ignore_errors=True)
+        start = time.perf_counter()
+        with DescriptorStoreWriter(target, rows, dim, meta, True, every) as writer:
+            for chunk in np.array_split(vectors, -(-rows // batch)):
+                writer.write(chunk)
+        speeds[name] = round((time.perf_counter() - start) / rows * 1e3, 3)
+    return speeds
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--train-batches", type=int, default=20)
+    parser.add_argument("--data", default=str(REPO / "runs" / "data" / "synthtown-small-seed0"))
+    parser.add_argument("--work", default=str(REPO / "runs" / "bench-extract"))
+    parser.add_argument("--out", default=str(REPO / "benchmarks/results/extract.json"))
+    args = parser.parse_args()
+    data, work = Path(args.data), Path(args.work)
+    if not (data / "manifest.csv").is_file():
+        from semloc.data.synthtown import generate
+
+        generate("small", data, seed=0)
+    ckpt = checkpoint(data, work, args.train_batches)
+
+    results: dict[str, dict] = {}
+    reference: dict[str, np.ndarray] = {}
+    for name, (precision, optimised) in VARIANTS.items():
+        out = work / "stores" / name
+        seconds = min(
+            timed_extract(ckpt, data, out, precision, optimised) for _ in range(args.repeats)
+        )
+        rows = descriptors(out)
+        reference = reference or rows
+        diff = max(float(np.abs(rows[p] - reference[p]).max()) for p in reference)
+        results[name] = {
+            "precision": precision,
+            "optimised": optimised,
+            "seconds": round(seconds, 2),
+            "images_per_s": round(len(rows) / seconds, 1),
+            "max_abs_diff_from_old": diff,
+            "test": test_recall(rows, data),
+        }
+        print(f"{name:<20} {results[name]['images_per_s']:>7} images/s  diff {diff:.2e}")
+    changes = forward_changes(ckpt, args.repeats)
+    dim = next(iter(reference.values())).shape[0]
+    writes = store_write_ms_per_row(work, len(reference), dim)
+    old = results["old"]["images_per_s"]
+    payload = {
+        "benchmark": "extract",
+        "command": " ".join(["python", *sys.argv]),
+        "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads",
+        "model": "mobilenet_v2 + netvlad64, 120x160, rgb, batch 64",
+        "images": len(reference),
+        "timing": f"best of {args.repeats} full extractions (decode + forward + store)",
+        "variants": results,
+        "speedup_vs_old": {k: round(v["images_per_s"] / old, 2) for k, v in results.items()},
+        "store_write_ms_per_row": {**writes, "descriptor_dim": dim},
+        "changes": {
+            "images_per_s": changes,
+            "timing": f"forward passes only, best of {args.repeats}",
+        },
+    }
+    write_json_atomic(args.out, payload)
+    print(f"speed-up vs old: {payload['speedup_vs_old']} -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
