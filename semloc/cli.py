@@ -147,7 +147,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     from semloc.reporting.evaluation_report import evaluate_and_report
 
     out = ensure_writable_dir(Path(args.out))
-    report = evaluate_and_report(Path(args.data), args.methods, out, split=args.split)
+    report = evaluate_and_report(
+        Path(args.data), args.methods, out, split=args.split, format=args.format
+    )
     print(f"report: {report}")
 
 
@@ -364,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_data_split)
 
     p = sub.add_parser("evaluate", help="evaluate baseline methods and write a report")
-    p.add_argument("--data", required=True, help="folder with manifest.csv")
+    p.add_argument("--data", required=True, help="dataset folder (any reader)")
+    p.add_argument("--format", default=None, help="dataset format (detected when omitted)")
     p.add_argument("--methods", nargs="+", choices=sorted(BASELINES), default=sorted(BASELINES))
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")

@@ -166,3 +166,26 @@ def test_evaluate_reports_each_difference_with_its_paired_interval(tiny, tmp_pat
     b = report["comparisons"]["sd_handcrafted_gt"]["all"]["Recall@1 over best other"]
     assert a["points"] == -b["points"]
     assert "Differences between the methods" in (out / "report.md").read_text()
+
+
+def test_evaluate_reads_any_format_and_scores_explicit_positives(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    data = tmp_path / "vpr"
+    for folder in ("query", "ref"):
+        (data / folder).mkdir(parents=True)
+    for i in range(3):  # three distinct scenes; each query is its reference, pixel for pixel
+        scene = np.zeros((24, 32, 3), dtype=np.uint8)
+        scene[:, i * 10 : i * 10 + 10] = 255
+        for folder in ("query", "ref"):
+            Image.fromarray(scene).save(data / folder / f"{i:04d}.png")
+    # query 0's listed positive is ref 1: its (correct-looking) top match counts as a miss
+    (data / "ground_truth.csv").write_text("query_index,positive_ref_indices\n0,1\n1,1\n2,2\n")
+    out = tmp_path / "report"
+    argv = ["evaluate", "--data", str(data), "--methods", "thumbnail", "--out", str(out)]
+    assert main([*argv, "--format", "vprbench"]) == 0
+    recall = json.loads((out / "report.json").read_text())["methods"]["thumbnail"]["recall@n"]
+    assert recall["1"] == pytest.approx(2 / 3)
+    assert main([*argv[:-1], str(tmp_path / "auto")]) == 0  # the format is detected
+    assert main([*argv, "--format", "nonsense"]) == 2

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from semloc.data.readers import read_dataset
 from semloc.data.synthtown import save_contact_sheets
-from semloc.data.table import GeoImageTable
 from semloc.reporting.pipeline_report import (
     Outcomes,
     headline_outcomes,
@@ -74,10 +74,15 @@ def comparisons_markdown(comparisons: Mapping) -> str:
 
 
 def evaluate_and_report(
-    data: Path, methods: Sequence[str], out: Path, split: str | None = None
+    data: Path,
+    methods: Sequence[str],
+    out: Path,
+    split: str | None = None,
+    format: str | None = None,
 ) -> Path:
-    """Evaluate ``methods`` on the dataset at ``data`` and write the report into ``out``."""
-    table = GeoImageTable.load(data)
+    """Evaluate ``methods`` on the dataset at ``data`` (any reader: ``format``, detected
+    when None) and write the report into ``out``."""
+    table = read_dataset(data, format=format)
     database, queries = table.database_and_queries(split)
     ranked = rank_methods(database, queries, methods)
     results = score_methods(ranked, database, queries, radius_m=RADIUS_M)
