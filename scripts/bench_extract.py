@@ -19,7 +19,8 @@ Beside the speed:
 - ``changes``: forward passes alone (no decoding, no store), one change at a time, so
   each one's share of the speed-up shows; ``store_write_ms_per_row``: the store writer
   alone, with the old progress policy (flush after every batch) and the new one (every
-  few seconds), which both extraction variants above use.
+  few seconds), which both extraction variants above use; ``segmentation_images_per_s``:
+  DeepLabV3+ forward passes, plain and through the inference copy (`segment predict`).
 
 The checkpoint is a short ``semloc fit`` of configs/netvlad/synthtown_rgb.yaml
 (``--train-batches`` steps): speed does not depend on how long it trained.
@@ -45,7 +46,8 @@ from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
 from semloc.descriptors.store import PROGRESS_EVERY_S, DescriptorStore, DescriptorStoreWriter
 from semloc.io import write_json_atomic
-from semloc.models.inference import inference_network
+from semloc.models.inference import batch_runner, inference_network
+from semloc.models.segmentation import build_deeplabv3plus
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import exact_search
 from semloc.tasks.extract import extract_store
@@ -168,6 +170,25 @@ def store_write_ms_per_row(work: Path, rows: int, dim: int, batch: int = 64) -> 
     return speeds
 
 
+def segmentation_forward(repeats: int) -> dict[str, float]:
+    """Images/s of DeepLabV3+ (MobileNetV2 encoder, 11 classes, 120x160, 16 per pass) as
+    `semloc segment predict` runs it: the plain network against its inference copy."""
+    net = build_deeplabv3plus(encoder="mobilenet_v2").eval()
+    images = torch.rand(128, 3, 120, 160, generator=torch.Generator().manual_seed(0))
+    speeds = {}
+    with torch.no_grad():
+        for name, run in (("plain", net), ("inference copy", batch_runner(inference_network(net)))):
+            run(images[:16])  # warm-up
+            best = float("inf")
+            for _ in range(repeats):
+                start = time.perf_counter()
+                for chunk in images.split(16):
+                    run(chunk)
+                best = min(best, time.perf_counter() - start)
+            speeds[name] = round(len(images) / best, 1)
+    return speeds
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -203,6 +224,7 @@ def main() -> int:
         }
         print(f"{name:<20} {results[name]['images_per_s']:>7} images/s  diff {diff:.2e}")
     changes = forward_changes(ckpt, args.repeats)
+    segmentation = segmentation_forward(args.repeats)
     dim = next(iter(reference.values())).shape[0]
     writes = store_write_ms_per_row(work, len(reference), dim)
     old = results["old"]["images_per_s"]
@@ -216,6 +238,7 @@ def main() -> int:
         "timing": f"best of {args.repeats} full extractions (decode + forward + store)",
         "variants": results,
         "speedup_vs_old": {k: round(v["images_per_s"] / old, 2) for k, v in results.items()},
+        "segmentation_images_per_s": segmentation,
         "store_write_ms_per_row": {**writes, "descriptor_dim": dim},
         "changes": {
             "images_per_s": changes,

@@ -102,8 +102,8 @@ class DescriptorStoreWriter:
     mismatching or unreadable partial state is discarded and the write starts over.
 
     The progress file is brought up to date at most every ``progress_every_s`` seconds
-    and when the block raises (rows flushed first), not after every batch: 0.12 instead
-    of 0.22 ms per 20,480-d row here (``benchmarks/results/extract.json``), more on slow
+    and when the block raises (rows flushed first), not after every batch: 0.16 instead
+    of 0.28 ms per 20,480-d row here (``benchmarks/results/extract.json``), more on slow
     disks, where each flush waits for the writes. A killed process loses at most those
     seconds of work.
     """

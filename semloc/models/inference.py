@@ -56,14 +56,14 @@ Precision = Literal["fp32", "bf16"]
 PRECISIONS: tuple[Precision, ...] = ("fp32", "bf16")
 # Images per CPU forward pass, as pixels: oneDNN's depthwise and 1x1 convolutions run
 # faster on cache-sized batches (MobileNetV2 + NetVLAD at 120x160: 16 images per pass
-# gave 1.07x the images/s of 64, benchmarks/results/extract.json).
+# gave 1.27x the images/s of 64, benchmarks/results/extract.json).
 CPU_PIXELS_PER_PASS = 16 * 120 * 160
 
 
 def fold_batch_norms(module: nn.Module) -> nn.Module:
-    """``module`` with every eval-mode BatchNorm that directly follows a convolution inside
-    an ``nn.Sequential`` folded into that convolution (in place; the BatchNorm becomes
-    an identity). Exact in eval mode: the same numbers up to float rounding."""
+    """``module`` (in eval mode) with every BatchNorm that directly follows a convolution
+    inside an ``nn.Sequential`` folded into that convolution (in place; the BatchNorm
+    becomes an identity): the same numbers up to float rounding."""
     for parent in module.modules():
         if not isinstance(parent, nn.Sequential):
             continue
@@ -126,9 +126,10 @@ def inference_mode(
     """Yields :func:`batch_runner`'s ``run(batch) -> float32 CPU`` for ``module``.
 
     ``optimised`` (the default) runs an :func:`inference_network` copy of ``module``:
-    the same fp32 numbers up to float rounding, 3.8x the forward passes per second of the
-    plain module on this CPU (``benchmarks/results/extract.json``). ``optimised=False`` runs ``module``
-    itself in :func:`evaluation_mode`, as a whole batch: the reference path.
+    the same fp32 numbers up to float rounding, 3.7x the forward passes per second of
+    the plain module on this CPU (``benchmarks/results/extract.json``).
+    ``optimised=False`` runs ``module`` itself in :func:`evaluation_mode`, as a whole
+    batch: the reference path.
     """
     if not optimised:
         with evaluation_mode(module):

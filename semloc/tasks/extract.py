@@ -209,7 +209,7 @@ def extract_store(
             descriptors, so the store records it and a store of the other precision is
             recomputed).
         optimised: run an inference copy of the network (BatchNorm folded, channels-last,
-            cache-sized CPU passes: the same fp32 descriptors up to float rounding, 2.9x
+            cache-sized CPU passes: the same fp32 descriptors up to float rounding, ~3x
             the images/s on CPU); ``False`` runs the plain network, to measure the
             difference.
 

@@ -46,6 +46,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError, require_file
 from semloc.io import write_text_atomic
+from semloc.models.inference import batch_runner, inference_network
 from semloc.weak._common import (
     output_keys,
     prepare_output,
@@ -69,14 +70,19 @@ IMAGE_DIRS = (LABELS_DIR, "colour", MAXPROB_DIR)  # one PNG per image in each
 
 
 def load_segmentation_model(checkpoint: str | Path) -> SegmentationFn:
-    """The ``predict_probs`` of a trained SegmentationModule checkpoint, on CUDA when available."""
+    """The class probabilities of a trained SegmentationModule checkpoint (its
+    ``predict_probs``, through an inference copy of the network), on CUDA when available."""
     # Imported on use: Lightning and the task module are needed only with a checkpoint.
     from semloc.tasks.segmentation import SegmentationModule
 
     require_file(checkpoint, "checkpoint")
     module = SegmentationModule.load_from_checkpoint(checkpoint, map_location="cpu")
     module.to(torch.device("cuda" if torch.cuda.is_available() else "cpu"))
-    return module.predict_probs
+    # the inference copy (BatchNorm folded, channels-last): predict_probs' numbers up to
+    # float rounding, 1.67x the images/s of DeepLabV3+ (MobileNetV2, 120x160) on this CPU
+    # (benchmarks/results/extract.json)
+    run = batch_runner(inference_network(module.net))
+    return lambda images: run(images.float()).softmax(dim=1)
 
 
 def confidence_stats(probs: Tensor) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
