@@ -28,6 +28,7 @@ import asyncio
 import copy
 import datetime
 import itertools
+import json
 import os
 import platform
 import shutil
@@ -44,7 +45,7 @@ import aiohttp
 import numpy as np
 from bench_localize import BUNDLE, REPO, _tiled_map
 
-from semloc.io import write_json_atomic
+from semloc.io import write_json_atomic, write_with_atomic
 from semloc.retrieval.index import STORE_KEYS
 from semloc.zoo.bundle import write_yaml, writing_bundle
 from semloc.zoo.localizer import LOCALIZER_FILE, Localizer
@@ -210,6 +211,28 @@ async def _bench(args: argparse.Namespace, bundle: Path) -> dict[str, Any]:
     return report
 
 
+def plot_rss(report: dict[str, Any], target: Path) -> None:
+    """The server's RSS against the requests answered (the memory run), as a PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    memory = report["memory"]
+    curve = memory["rss_curve"]
+    fig = Figure(figsize=(5.5, 3.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.plot([p["requests"] for p in curve], [p["rss_mb"] for p in curve], marker="o")
+    low = min(p["rss_mb"] for p in curve)
+    ax.set(
+        title=f"semloc serve, {memory['clients']} clients, {report['map']['rows']:,} map images",
+        xlabel="requests answered",
+        ylabel="server RSS (MB)",
+        ylim=(low - 10, low + 10),  # a +-10 MB window: growth would show
+    )
+    ax.grid(alpha=0.3)
+    write_with_atomic(target, lambda path: fig.savefig(path, dpi=100))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--requests", type=int, default=10_000, help="memory run (4 clients)")
@@ -218,7 +241,14 @@ def main() -> None:
     parser.add_argument("--map-size", type=int, default=10_000)
     parser.add_argument("--noise", type=float, default=0.5)
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/serve.json")
+    parser.add_argument(
+        "--plot-only", action="store_true", help="redraw the RSS plot of an existing --out"
+    )
     args = parser.parse_args()
+    plot = args.out.with_name(args.out.stem + "_rss.png")
+    if args.plot_only:
+        plot_rss(json.loads(args.out.read_text()), plot)
+        return
 
     with tempfile.TemporaryDirectory(prefix="bench-serve-") as tmp:
         bundle = Path(tmp) / "localizer"
@@ -245,6 +275,7 @@ def main() -> None:
         },
     }
     write_json_atomic(args.out, report)
+    plot_rss(report, plot)
     memory = report["memory"]
     print(
         f"{args.out}: RSS {memory['first_mb']} -> {memory['last_mb']} MB "
