@@ -144,11 +144,22 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
+    from semloc.descriptors.baselines import BASELINES
     from semloc.reporting.evaluation_report import evaluate_and_report
+    from semloc.zoo.evaluate import zoo_describers
 
+    # every method that is not a baseline is a zoo card or bundle: loaded (and so
+    # checked) before the output folder is made
+    zoo = [m for m in args.methods if m not in BASELINES]
+    describers = zoo_describers(zoo, args.segmenter) if zoo else None
     out = ensure_writable_dir(Path(args.out))
     report = evaluate_and_report(
-        Path(args.data), args.methods, out, split=args.split, format=args.format
+        Path(args.data),
+        args.methods,
+        out,
+        split=args.split,
+        format=args.format,
+        describers=describers,
     )
     print(f"report: {report}")
 
@@ -365,10 +376,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_data_split)
 
-    p = sub.add_parser("evaluate", help="evaluate baseline methods and write a report")
+    p = sub.add_parser("evaluate", help="evaluate baselines and zoo models; write a report")
     p.add_argument("--data", required=True, help="dataset folder (any reader)")
     p.add_argument("--format", default=None, help="dataset format (detected when omitted)")
-    p.add_argument("--methods", nargs="+", choices=sorted(BASELINES), default=sorted(BASELINES))
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=sorted(BASELINES),
+        metavar="METHOD",
+        help=f"baselines ({', '.join(sorted(BASELINES))}) and zoo cards or bundle folders",
+    )
+    p.add_argument(
+        "--segmenter", default=None, help="zoo card or bundle labelling SD models' input"
+    )
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")
     p.set_defaults(func=_cmd_evaluate)

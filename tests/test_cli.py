@@ -189,3 +189,34 @@ def test_evaluate_reads_any_format_and_scores_explicit_positives(tmp_path):
     assert recall["1"] == pytest.approx(2 / 3)
     assert main([*argv[:-1], str(tmp_path / "auto")]) == 0  # the format is detected
     assert main([*argv, "--format", "nonsense"]) == 2
+
+
+def test_evaluate_scores_zoo_models_as_the_library_describes_them(tiny, tmp_path, capsys):
+    from semloc.data.readers import read_dataset
+    from semloc.retrieval.metrics import evaluate
+    from semloc.retrieval.search import exact_search
+    from semloc.zoo import describe_semantic, load
+
+    ld, sd, seg = (
+        "netvlad-ld-synthtown-tiny",
+        "netvlad-sd-synthtown-small",
+        "deeplab-synthtown-small",
+    )
+    out = tmp_path / "report"
+    argv = ["evaluate", "--data", str(tiny), "--methods", ld, sd, "--segmenter", seg]
+    assert main([*argv, "--split", "test", "--out", str(out)]) == 0
+    methods = json.loads((out / "report.json").read_text())["methods"]
+
+    database, queries = read_dataset(tiny).database_and_queries("test")
+    paths = [[t.resolve(p) for p in t.paths()] for t in (database, queries)]
+    described = {
+        ld: [load(ld).describe(images).numpy() for images in paths],
+        sd: [describe_semantic(load(seg), load(sd), images) for images in paths],
+    }
+    for name, (db, q) in described.items():
+        found = exact_search(q, db, k=min(20, len(db)))
+        expected = evaluate(found.indices, queries, database, ns=(1, 5))["recall@N"]
+        assert methods[name]["recall@n"]["1"] == pytest.approx(expected[1])
+        assert methods[name]["recall@n"]["5"] == pytest.approx(expected[5])
+    assert main(["evaluate", "--data", str(tiny), "--methods", sd, "--out", str(out)]) == 2
+    assert "give --segmenter CARD|BUNDLE" in capsys.readouterr().err

@@ -23,7 +23,7 @@ from semloc.reporting.pipeline_report import (
 )
 from semloc.reporting.report import write_report
 from semloc.reporting.spread import paired_bootstrap_ci
-from semloc.retrieval.evaluation import rank_methods, score_methods
+from semloc.retrieval.evaluation import TableDescriber, rank_methods, score_methods
 
 RADIUS_M = 25.0
 OVER = "best other"
@@ -79,12 +79,14 @@ def evaluate_and_report(
     out: Path,
     split: str | None = None,
     format: str | None = None,
+    describers: Mapping[str, TableDescriber] | None = None,
 ) -> Path:
     """Evaluate ``methods`` on the dataset at ``data`` (any reader: ``format``, detected
-    when None) and write the report into ``out``."""
+    when None) and write the report into ``out``; ``describers`` describe the methods that
+    are not baselines (zoo models: :func:`semloc.zoo.evaluate.zoo_describers`)."""
     table = read_dataset(data, format=format)
     database, queries = table.database_and_queries(split)
-    ranked = rank_methods(database, queries, methods)
+    ranked = rank_methods(database, queries, methods, describers=describers)
     results = score_methods(ranked, database, queries, radius_m=RADIUS_M)
     outcomes = headline_outcomes(ranked, queries, database, RADIUS_M)
     comparisons = method_comparisons(outcomes, panel_masks(queries))

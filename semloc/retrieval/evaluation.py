@@ -8,7 +8,9 @@ learnt methods and the hybrids are scored by the pipeline, :mod:`semloc.pipeline
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
@@ -18,18 +20,27 @@ from semloc.retrieval.search import SearchResult, exact_search
 MAX_N = 20  # Recall@N is reported for N = 1..20 (thesis Section 4.1)
 
 
+TableDescriber = Callable[[GeoImageTable], np.ndarray]
+"""``(n, D)`` float32 descriptors of every row of a table (e.g. a zoo model's)."""
+
+
 def rank_methods(
     database: GeoImageTable,
     queries: GeoImageTable,
     methods: Sequence[str],
     progress: bool = True,
+    describers: Mapping[str, TableDescriber] | None = None,
 ) -> dict[str, SearchResult]:
-    """Each baseline method's top-``MAX_N`` (at most the database) lists of the queries."""
+    """Each method's top-``MAX_N`` (at most the database) lists of the queries: a method
+    of ``describers`` is described by it, any other is a named baseline."""
     k = min(MAX_N, len(database))
     ranked = {}
     for method in methods:
-        db_desc = describe_table(database, method, progress=progress)
-        q_desc = describe_table(queries, method, progress=progress)
+        if describers is not None and method in describers:
+            db_desc, q_desc = describers[method](database), describers[method](queries)
+        else:
+            db_desc = describe_table(database, method, progress=progress)
+            q_desc = describe_table(queries, method, progress=progress)
         ranked[method] = exact_search(q_desc, db_desc, k=k)
     return ranked
 

@@ -10,15 +10,20 @@ from __future__ import annotations
 
 import inspect
 import os
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from semloc.data.datamodule import GeoDataModule
 from semloc.data.table import GeoImageTable
+from semloc.errors import SemlocInputError
+from semloc.retrieval.evaluation import TableDescriber
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import exact_search
-from semloc.zoo.model import ZooModel
+from semloc.zoo.model import ZooModel, load
+from semloc.zoo.preprocess import image_chunks
+from semloc.zoo.semantic import BATCH_SIZE, describe_semantic
 
 _IGNORED = {"root", "generate", "generate_seed", "query_traversals", "descriptor_stores"}
 RECALL_NS = (1, 5, 10)
@@ -53,3 +58,48 @@ def evaluate_model(
     scores = {f"{split}/recall@{n}": result["recall@N"][n] for n in ns}
     scores[f"{split}/top1_recall@{radius:g}m"] = result["top1_recall@D"][radius]
     return {key: round(float(value), 6) for key, value in scores.items()}
+
+
+def zoo_describers(
+    names: Sequence[str], segmenter: str | os.PathLike | None = None
+) -> dict[str, TableDescriber]:
+    """A :data:`~semloc.retrieval.evaluation.TableDescriber` per zoo card or bundle folder
+    of ``names``, for ``semloc evaluate``: an RGB model (LD-VL, or a segmentation bundle's
+    Eq. 3.1 descriptor) describes the table's photographs; an SD model describes the
+    colour-coded masks that ``segmenter`` (a card or bundle, required then) predicts for
+    them (:func:`~semloc.zoo.semantic.describe_semantic`). Images are read
+    :data:`~semloc.zoo.semantic.BATCH_SIZE` at a time, with each model's own preprocessing.
+    """
+    labeller = None if segmenter is None else load(segmenter)
+    describers: dict[str, TableDescriber] = {}
+    for name in names:
+        model = load(name)
+        if model.modality == "segmentation":
+            if labeller is None:
+                raise SemlocInputError(
+                    f"{name}: an SD model describes segmentations: give --segmenter CARD|BUNDLE"
+                )
+            describers[name] = _semantic_describer(labeller, model)
+        elif model.modality == "rgb":
+            describers[name] = _rgb_describer(model)
+        else:
+            raise SemlocInputError(
+                f"{name}: input.modality: expected rgb or segmentation, got {model.modality}"
+            )
+    return describers
+
+
+def _paths(table: GeoImageTable) -> list:
+    return [table.resolve(p) for p in table.paths()]
+
+
+def _rgb_describer(model: ZooModel) -> TableDescriber:
+    def describe(table: GeoImageTable) -> np.ndarray:
+        chunks = image_chunks(_paths(table), BATCH_SIZE)
+        return np.concatenate([model.describe(chunk).numpy() for chunk in chunks])
+
+    return describe
+
+
+def _semantic_describer(segmenter: ZooModel, sd_model: ZooModel) -> TableDescriber:
+    return lambda table: describe_semantic(segmenter, sd_model, _paths(table))
