@@ -146,12 +146,16 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
 def _cmd_evaluate(args: argparse.Namespace) -> None:
     from semloc.descriptors.baselines import BASELINES
     from semloc.reporting.evaluation_report import evaluate_and_report
+    from semloc.tasks.extract import checkpoint_describer
     from semloc.zoo.evaluate import zoo_describers
 
-    # every method that is not a baseline is a zoo card or bundle: loaded (and so
-    # checked) before the output folder is made
-    zoo = [m for m in args.methods if m not in BASELINES]
-    describers = zoo_describers(zoo, args.segmenter) if zoo else None
+    # every method that is not a baseline is a checkpoint file or a zoo card / bundle:
+    # loaded (and so checked) before the output folder is made
+    learnt = [m for m in args.methods if m not in BASELINES]
+    checkpoints = [m for m in learnt if Path(m).is_file()]
+    zoo = [m for m in learnt if m not in checkpoints]
+    describers = {m: checkpoint_describer(m) for m in checkpoints}
+    describers |= zoo_describers(zoo, args.segmenter) if zoo else {}
     out = ensure_writable_dir(Path(args.out))
     report = evaluate_and_report(
         Path(args.data),
@@ -384,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=sorted(BASELINES),
         metavar="METHOD",
-        help=f"baselines ({', '.join(sorted(BASELINES))}) and zoo cards or bundle folders",
+        help=f"baselines ({', '.join(sorted(BASELINES))}), checkpoints, zoo cards or bundles",
     )
     p.add_argument(
         "--segmenter", default=None, help="zoo card or bundle labelling SD models' input"

@@ -290,3 +290,19 @@ def test_extract_store_errors_name_the_input(tiny, checkpoint, tmp_path):
         extract_store(bad, tiny, tmp_path / "out", progress=False)
     with pytest.raises(SemlocInputError, match="traversal=nowhere"):
         extract_store(checkpoint[0], tiny, tmp_path / "out", traversal="nowhere", progress=False)
+
+
+def test_evaluate_scores_a_checkpoint_as_its_plain_network_ranks(tiny, checkpoint, tmp_path):
+    from semloc.cli import main
+    from semloc.retrieval.metrics import evaluate
+    from semloc.retrieval.search import exact_search
+
+    path, module = checkpoint
+    out = tmp_path / "report"
+    argv = ["evaluate", "--data", str(tiny), "--methods", str(path), "thumbnail"]
+    assert main([*argv, "--split", "test", "--out", str(out)]) == 0
+    recall = json.loads((out / "report.json").read_text())["methods"][str(path)]["recall@n"]
+    database, queries = read_dataset(tiny).database_and_queries("test")
+    found = exact_search(_direct(module, queries), _direct(module, database), k=5)
+    expected = evaluate(found.indices, queries, database, ns=(1, 5))["recall@N"]
+    assert recall["1"] == pytest.approx(expected[1]) and recall["5"] == pytest.approx(expected[5])

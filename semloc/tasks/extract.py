@@ -19,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from rich.console import Console
 from rich.progress import (
@@ -39,6 +40,7 @@ from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, sto
 from semloc.errors import SemlocInputError, require_file
 from semloc.models.checkpoint import read_checkpoint
 from semloc.models.inference import Precision, inference_mode
+from semloc.retrieval.evaluation import TableDescriber
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 DATAMODULE_KEY = "datamodule_hyper_parameters"
@@ -235,3 +237,23 @@ def extract_store(
         Progress(*columns, console=Console(stderr=True), disable=not progress) as bar,
     ):
         return [_extract_one(run, dim, datamodule, t, out, meta, bar) for t in tables]
+
+
+def checkpoint_describer(checkpoint: str | Path, precision: Precision = "fp32") -> TableDescriber:
+    """A :data:`~semloc.retrieval.evaluation.TableDescriber` of a trained
+    PlaceRecognitionModule checkpoint, for ``semloc evaluate``: each table's images are
+    built as in training (the checkpoint's modality and image size, through
+    :class:`GeoDataModule`; an SD checkpoint reads the rows' ``label_path`` masks) and
+    described by the inference copy of the network."""
+    checkpoint = Path(checkpoint)
+    require_file(checkpoint, "checkpoint")
+    module = _load_module(checkpoint)
+    # only its image building is used: the rows (and their folder) come with each table
+    datamodule = GeoDataModule(root="", **datamodule_settings(checkpoint, None))
+
+    def describe(table: GeoImageTable) -> np.ndarray:
+        with inference_mode(module.net, precision) as run:
+            batches = datamodule.loader(table)
+            return np.concatenate([run(batch["image"]).numpy() for batch in batches])
+
+    return describe
