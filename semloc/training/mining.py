@@ -287,8 +287,9 @@ class HardNegativeMiner:
 def compute_descriptors(model: nn.Module, loader: Iterable[object]) -> Tensor:
     """Descriptors ``(N, D)`` (float32, CPU) of every batch of ``loader``, in loader order.
 
-    Runs without gradients in eval mode on the model's device and restores the
-    model's previous train/eval modes afterwards; for the mining cache.
+    Runs without gradients on an eval-mode inference copy of the model, on its device
+    (:func:`~semloc.models.inference.inference_mode`: the model's own modes, weights and
+    layout are left as they are); for the mining cache.
     """
     chunks: list[Tensor] = []
     with inference_mode(model) as run:

@@ -39,7 +39,7 @@ from semloc.errors import (
     one_of,
     optional,
 )
-from semloc.models.inference import batch_runner, inference_network, module_device
+from semloc.models.inference import batch_runner, inference_network
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.zoo.architectures import ARCHITECTURES, build_network
 from semloc.zoo.bundle import SHA256, read_yaml, verify_bundle
@@ -151,9 +151,10 @@ class ZooModel(nn.Module):
         """The network's float32 CPU outputs for a prepared batch, through an
         :func:`~semloc.models.inference.inference_network` copy (BatchNorm folded,
         channels-last: the same numbers up to float rounding, several times faster on
-        CPU). The copy is built on first use and again whenever the weights change in
-        place or move to another device, so it never answers with stale weights."""
-        key = (module_device(self.net), tuple(p._version for p in self.net.parameters()))
+        CPU). The copy is built on first use and again whenever a weight is changed in
+        place or replaced (its storage and version counter are the key), so it never
+        answers with stale weights."""
+        key = tuple((p.data_ptr(), p._version) for p in self.net.parameters())
         if self._inference is None or self._inference[0] != key:
             self._inference = key, batch_runner(inference_network(self.net))
         return self._inference[1](batch)
