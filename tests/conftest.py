@@ -26,3 +26,30 @@ def synthtown_tiny(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synthtown-tiny")
     generate("tiny", out, seed=0, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def save_untrained_checkpoint():
+    """``save(path, datamodule_hparams) -> module``: an untrained PlaceRecognitionModule
+    (AlexNet, 8 NetVLAD clusters: 2048-d) saved at ``path`` laid out as Lightning saves
+    one, without running a Trainer."""
+    return _save_untrained_checkpoint
+
+
+def _save_untrained_checkpoint(path: Path, datamodule: dict):
+    import lightning
+    import torch
+
+    from semloc.tasks.place_recognition import PlaceRecognitionModule
+
+    module = PlaceRecognitionModule(
+        backbone="alexnet", pretrained=None, num_clusters=8, allow_uninitialised=True
+    )
+    state = {
+        "state_dict": module.state_dict(),
+        "hyper_parameters": dict(module.hparams),
+        "datamodule_hyper_parameters": datamodule,
+        "pytorch-lightning_version": lightning.__version__,
+    }
+    torch.save(state, path)
+    return module

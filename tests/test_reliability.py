@@ -33,7 +33,6 @@ from semloc.errors import SemlocInputError
 from semloc.io import guard_output, write_json_atomic
 from semloc.pipeline.config import load_config
 from semloc.retrieval.index import INDEX_FILE, SIDECAR_FILE, build_index
-from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
@@ -315,20 +314,10 @@ def test_concurrent_index_saves_all_succeed_and_leave_one_folder(tmp_path):
 
 # ------------------------------------------------------------------ limits
 @pytest.fixture(scope="module")
-def pr_checkpoint(tmp_path_factory) -> Path:
-    """An untrained PlaceRecognitionModule (AlexNet, 8 clusters: 2048-d) laid out as
-    Lightning saves one."""
-    module = PlaceRecognitionModule(
-        backbone="alexnet", pretrained=None, num_clusters=8, allow_uninitialised=True
-    )
+def pr_checkpoint(tmp_path_factory, save_untrained_checkpoint) -> Path:
+    """An untrained PlaceRecognitionModule (AlexNet, 8 clusters: 2048-d) checkpoint."""
     path = tmp_path_factory.mktemp("ckpt") / "best.ckpt"
-    state = {
-        "state_dict": module.state_dict(),
-        "hyper_parameters": dict(module.hparams),
-        "datamodule_hyper_parameters": {"root": "elsewhere", "modality": "rgb"},
-        "pytorch-lightning_version": L.__version__,
-    }
-    torch.save(state, path)
+    save_untrained_checkpoint(path, {"root": "elsewhere", "modality": "rgb"})
     return path
 
 

@@ -3,7 +3,6 @@
 import json
 from pathlib import Path
 
-import lightning
 import numpy as np
 import pytest
 import torch
@@ -205,26 +204,17 @@ def tiny(synthtown_tiny) -> Path:
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> tuple[Path, PlaceRecognitionModule]:
+def checkpoint(tmp_path_factory, save_untrained_checkpoint) -> tuple[Path, PlaceRecognitionModule]:
     """A checkpoint laid out as Lightning saves one, without running a Trainer."""
     torch.manual_seed(0)
-    module = PlaceRecognitionModule(
-        backbone="alexnet", pretrained=None, num_clusters=8, allow_uninitialised=True
-    )
     path = tmp_path_factory.mktemp("ckpt") / "best-epoch=00.ckpt"
-    state = {
-        "state_dict": module.state_dict(),
-        "hyper_parameters": dict(module.hparams),
-        "datamodule_hyper_parameters": {
-            "root": "elsewhere",
-            "modality": "rgb",
-            "image_size": IMAGE_SIZE,
-            "mask_dir": None,
-        },
-        "pytorch-lightning_version": lightning.__version__,
+    datamodule = {
+        "root": "elsewhere",
+        "modality": "rgb",
+        "image_size": IMAGE_SIZE,
+        "mask_dir": None,
     }
-    torch.save(state, path)
-    return path, module.eval()
+    return path, save_untrained_checkpoint(path, datamodule).eval()
 
 
 def _direct(module: PlaceRecognitionModule, table) -> np.ndarray:
