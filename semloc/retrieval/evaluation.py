@@ -34,9 +34,10 @@ def rank_methods(
     """Each method's top-``MAX_N`` (at most the database) lists of the queries: a method
     of ``describers`` is described by it, any other is a named baseline."""
     k = min(MAX_N, len(database))
+    describers = describers or {}
     ranked = {}
     for method in methods:
-        if describers is not None and method in describers:
+        if method in describers:
             db_desc, q_desc = describers[method](database), describers[method](queries)
         else:
             db_desc = describe_table(database, method, progress=progress)

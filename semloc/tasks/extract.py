@@ -39,7 +39,7 @@ from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError, require_file
 from semloc.models.checkpoint import read_checkpoint
-from semloc.models.inference import Precision, inference_mode
+from semloc.models.inference import Precision, batch_runner, inference_mode, inference_network
 from semloc.retrieval.evaluation import TableDescriber
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -247,13 +247,11 @@ def checkpoint_describer(checkpoint: str | Path, precision: Precision = "fp32") 
     described by the inference copy of the network."""
     checkpoint = Path(checkpoint)
     require_file(checkpoint, "checkpoint")
-    module = _load_module(checkpoint)
+    run = batch_runner(inference_network(_load_module(checkpoint).net), precision)
     # only its image building is used: the rows (and their folder) come with each table
     datamodule = GeoDataModule(root="", **datamodule_settings(checkpoint, None))
 
     def describe(table: GeoImageTable) -> np.ndarray:
-        with inference_mode(module.net, precision) as run:
-            batches = datamodule.loader(table)
-            return np.concatenate([run(batch["image"]).numpy() for batch in batches])
+        return np.concatenate([run(batch["image"]).numpy() for batch in datamodule.loader(table)])
 
     return describe
