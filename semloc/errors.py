@@ -91,6 +91,12 @@ def list_of(item: Check, length: int | None = None) -> Check:
     return fits, f"{size}, each {expected}"
 
 
+def either(first: Check, second: Check) -> Check:
+    """A value passing ``first`` or ``second``."""
+    (ok1, expected1), (ok2, expected2) = first, second
+    return (lambda v: ok1(v) or ok2(v)), f"{expected1}, or {expected2}"
+
+
 def optional(check: Check) -> Check:
     """``check``, or null (or absent)."""
     ok, expected = check

@@ -50,6 +50,82 @@ def test_pads_to_stride_and_crops_logits_back():
     assert net.multiple == 16
 
 
+@pytest.mark.parametrize(
+    ("size", "stride", "rates"),
+    [
+        ((120, 160), 16, (1, 3, 4)),  # 8x10 map: 6/12/18 x 8/33 = 1.45, 2.91, 4.36
+        ((120, 160), 8, (3, 5, 8)),  # 15x20 map: x 15/33 = 2.73, 5.45, 8.18
+        ((360, 480), 16, (4, 8, 13)),  # 23x30 map: x 23/33 = 4.18, 8.36, 12.55
+        ((16, 16), 16, (1, 2, 3)),  # 1x1 map: all round to 0, kept >= 1 and increasing
+    ],
+)
+def test_atrous_rates_follow_the_feature_map(size, stride, rates):
+    assert seg.atrous_rates_for(*size, stride) == rates
+
+
+def test_auto_rates_are_set_per_input_size_and_compute_like_fixed_ones():
+    torch.manual_seed(0)
+    auto = build_deeplabv3plus("mobilenet_v2", None, encoder_depth=4, atrous_rates="auto").eval()
+    fixed = build_deeplabv3plus("mobilenet_v2", None, encoder_depth=4, atrous_rates=[4, 8, 13])
+    fixed.load_state_dict(auto.state_dict())  # the rates change no weight
+    convs = seg._aspp_convolutions(auto.model)
+    with torch.no_grad():
+        auto(torch.rand(1, 3, 120, 160))
+        assert [c.dilation for c in convs] == [(1, 1), (3, 3), (4, 4)]
+        big = torch.rand(1, 3, 360, 480)
+        got, expected = auto(big), fixed.eval()(big)
+    assert [c.dilation for c in convs] == [c.padding for c in convs] == [(4, 4), (8, 8), (13, 13)]
+    assert torch.equal(got, expected)
+
+
+def test_output_stride_8_doubles_the_feature_map():
+    net = build_deeplabv3plus("mobilenet_v2", None, output_stride=8, atrous_rates="auto").eval()
+    features = net.model.encoder(torch.rand(1, 3, 120, 160))
+    assert net.output_stride == net.multiple == 8 and features[-1].shape[-2:] == (15, 20)
+    with torch.no_grad():
+        assert net(torch.rand(1, 3, 120, 160)).shape == (1, 11, 120, 160)
+
+
+def test_channels_last_module_gives_the_logits_of_the_plain_one():
+    torch.manual_seed(0)
+    small = {"encoder": "mobilenet_v2", "encoder_weights": None, "encoder_depth": 4}
+    plain = SegmentationModule(**small, decoder_channels=32).eval()
+    fast = SegmentationModule(**small, decoder_channels=32, channels_last=True).eval()
+    fast.load_state_dict(plain.state_dict())
+    weight = fast.net.model.encoder.features[0][0].weight
+    assert weight.is_contiguous(memory_format=torch.channels_last)
+    images = torch.rand(2, 3, 120, 160)
+    with torch.no_grad():
+        torch.testing.assert_close(fast(images), plain(images), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("output_stride", 4), ("atrous_rates", [1, 2]), ("atrous_rates", "wide")],
+)
+def test_bad_stride_or_rates_name_the_field(field, value):
+    with pytest.raises(SemlocInputError, match=f"model.init_args.{field}: expected"):
+        SegmentationModule(encoder="mobilenet_v2", encoder_weights=None, **{field: value})
+
+
+def test_stride_and_rates_survive_a_zoo_bundle(tmp_path):
+    from semloc.zoo.export import export_network
+    from semloc.zoo.model import load
+
+    torch.manual_seed(0)
+    net = build_deeplabv3plus("mobilenet_v2", None, encoder_depth=4, output_stride=8)
+    auto = build_deeplabv3plus("mobilenet_v2", None, encoder_depth=4, atrous_rates="auto")
+    images = torch.rand(1, 3, 120, 160)
+    for name, original in (("os8", net.eval()), ("auto", auto.eval())):
+        loaded = load(export_network(original, tmp_path / name, image_size=(120, 160))).net
+        assert (loaded.output_stride, loaded.atrous_rates) == (
+            original.output_stride,
+            original.atrous_rates,
+        )
+        with torch.no_grad():
+            torch.testing.assert_close(loaded(images), original(images), rtol=1e-5, atol=1e-5)
+
+
 def test_mobilenet_v2_encoder_loads_all_imagenet_tensors_offline():
     try:
         path = imagenet_weights_path("mobilenet_v2")

@@ -18,6 +18,8 @@ model:
     encoder: mobilenet_v2       # thesis: resnet18 (its ImageNet weights come from the HF Hub)
     encoder_weights: imagenet
     num_classes: 11
+    atrous_rates: auto          # ASPP rates follow the input size (smp's 12/24/36 read padding at 120x160)
+    channels_last: true         # faster CPU steps (benchmarks/results/segmentation.json, step_configs)
     optimizer: adamw
     lr: 0.001
     weight_decay: 0.0001

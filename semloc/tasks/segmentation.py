@@ -34,16 +34,19 @@ from semloc.data.datamodule import LABELLED
 from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
 from semloc.errors import (
+    BOOLEAN,
     Check,
     SemlocInputError,
     check_fields,
+    either,
     integer,
     list_of,
     one_of,
+    optional,
     require_file,
 )
 from semloc.models.checkpoint import read_checkpoint
-from semloc.models.segmentation import build_deeplabv3plus
+from semloc.models.segmentation import OUTPUT_STRIDES, AtrousRates, build_deeplabv3plus
 from semloc.reporting.panels import segmentation_panel
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, RetrievalTask
 
@@ -57,6 +60,9 @@ SEGMENTATION_RANGES: dict[str, Check] = {
     "log_images": integer(0),
     "encoder_depth": one_of(3, 4, 5),
     "decoder_channels": integer(1),
+    "output_stride": one_of(*OUTPUT_STRIDES),
+    "atrous_rates": optional(either(one_of("auto"), list_of(integer(1), 3))),
+    "channels_last": BOOLEAN,
 }
 """Checked when the module is built: one line naming the field, not a tensor error."""
 
@@ -125,6 +131,13 @@ class SegmentationModule(RetrievalTask):
             one: in self-training (:mod:`semloc.weak.self_training`, CBST) the student
             starts from its teacher, not from ImageNet as the thesis's retrained models
             (Section 3.2) did.
+        output_stride: 16 (smp's) or 8 (a feature map twice as fine, 2-3x the step time).
+        atrous_rates: the ASPP rates: three integers, ``auto`` (they follow the input
+            size, :func:`~semloc.models.segmentation.atrous_rates_for`), or None for smp's
+            12/24/36, which at 120x160 sample only padding.
+        channels_last: run the network in channels-last memory format, faster on CPU for
+            both encoders (``benchmarks/results/segmentation.json``, ``step_configs``;
+            bf16 is the trainer's ``precision: bf16-mixed``, faster for ResNet-18 only).
     """
 
     class_weights: Tensor | None  # a (non-persistent) buffer
@@ -145,6 +158,9 @@ class SegmentationModule(RetrievalTask):
         encoder_depth: int = 5,
         decoder_channels: int = 256,
         init_checkpoint: str | None = None,
+        output_stride: int = 16,
+        atrous_rates: AtrousRates | None = None,
+        channels_last: bool = False,
     ) -> None:
         super().__init__()
         check_fields(locals(), SEGMENTATION_RANGES, prefix="model.init_args.")
@@ -159,10 +175,18 @@ class SegmentationModule(RetrievalTask):
         self.save_hyperparameters()
         initial = None if init_checkpoint is not None else encoder_weights
         self.net = build_deeplabv3plus(
-            encoder, initial, num_classes, encoder_depth, decoder_channels
+            encoder,
+            initial,
+            num_classes,
+            encoder_depth,
+            decoder_channels,
+            output_stride,
+            atrous_rates,
         )
         if init_checkpoint is not None:
             _load_network_weights(self.net, Path(init_checkpoint))
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        self.net.to(memory_format=self.memory_format)
         weights = torch.tensor(class_weights, dtype=torch.float32) if class_weights else None
         self.register_buffer("class_weights", weights, persistent=False)
         self.metrics = nn.ModuleDict({s: _metrics(num_classes) for s in EVAL_SPLITS})
@@ -188,7 +212,7 @@ class SegmentationModule(RetrievalTask):
     # ----------------------------------------------------------------- model
     def forward(self, images: Tensor) -> Tensor:
         """[0, 1] RGB ``(B, 3, H, W)`` -> class logits ``(B, C, H, W)``."""
-        return self.net(images)
+        return self.net(images.contiguous(memory_format=self.memory_format))
 
     @torch.no_grad()
     def predict_probs(self, images: Tensor) -> Tensor:
@@ -200,13 +224,13 @@ class SegmentationModule(RetrievalTask):
         was_training = self.training
         self.eval()
         try:
-            return self.net(images.to(self.device, torch.float32)).softmax(dim=1)
+            return self(images.to(self.device, torch.float32)).softmax(dim=1)
         finally:
             self.train(was_training)
 
     def embed(self, batch: dict) -> Tensor:
         """Class-ratio pyramid (Eq. 3.1) of the softmax probabilities: ``(B, grids² x C)``."""
-        probs = self.net(batch["image"]).softmax(dim=1)
+        probs = self(batch["image"]).softmax(dim=1)
         return class_ratio_pyramid_soft(probs, grids=tuple(self.hparams.descriptor_grids))
 
     def loss(self, logits: Tensor, labels: Tensor) -> Tensor:
@@ -218,7 +242,7 @@ class SegmentationModule(RetrievalTask):
         labels = batch["label"]
         if not (labels != VOID).any():
             return None  # an all-void batch has no loss to follow
-        loss = self.loss(self.net(batch["image"]), labels)
+        loss = self.loss(self(batch["image"]), labels)
         self.log("train/loss", loss, prog_bar=True, batch_size=len(labels))
         return loss
 
@@ -248,7 +272,7 @@ class SegmentationModule(RetrievalTask):
         the first validation batch, the TensorBoard panel."""
         if role != LABELLED:
             return
-        logits = self.net(batch["image"])
+        logits = self(batch["image"])
         labels = batch["label"]
         predictions = logits.argmax(dim=1)
         cast(MetricCollection, self.metrics[split]).update(predictions, labels)

@@ -53,6 +53,8 @@ def _segmentation_arguments(net: SegmentationNet) -> dict[str, Any]:
         "num_classes": net.num_classes,
         "encoder_depth": net.encoder_depth,
         "decoder_channels": net.decoder_channels,
+        "output_stride": net.output_stride,
+        "atrous_rates": net.atrous_rates if net.atrous_rates == "auto" else list(net.atrous_rates),
     }
 
 

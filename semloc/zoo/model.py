@@ -33,6 +33,7 @@ from semloc.errors import (
     Check,
     SemlocInputError,
     check_fields,
+    either,
     integer,
     list_of,
     number,
@@ -41,6 +42,7 @@ from semloc.errors import (
 )
 from semloc.models.inference import batch_runner, inference_network
 from semloc.models.netvlad import MAX_CLUSTERS
+from semloc.models.segmentation import OUTPUT_STRIDES
 from semloc.zoo.architectures import ARCHITECTURES, build_network
 from semloc.zoo.bundle import SHA256, read_yaml, verify_bundle
 from semloc.zoo.cards import resolve_bundle
@@ -72,6 +74,9 @@ ARCHITECTURE_CHECKS: dict[str, dict[str, Check]] = {
         "num_classes": integer(1, MAX_CLASSES),
         "encoder_depth": one_of(3, 4, 5),
         "decoder_channels": integer(1, MAX_WIDTH),
+        # absent in bundles made before the options: smp's output stride 16, rates 12/24/36
+        "output_stride": optional(one_of(*OUTPUT_STRIDES)),
+        "atrous_rates": optional(either(one_of("auto"), list_of(integer(1, MAX_WIDTH), 3))),
     },
     "FusionNet": {
         "in_dim": integer(1, MAX_DIM),
