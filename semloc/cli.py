@@ -145,10 +145,13 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
     from semloc.descriptors.baselines import BASELINES
+    from semloc.reporting.evaluation_hybrids import hybrid_requests
     from semloc.reporting.evaluation_report import evaluate_and_report
     from semloc.tasks.extract import checkpoint_describer
     from semloc.zoo.evaluate import zoo_describers
 
+    hybrids = hybrid_requests(args.hybrid or [], args.fuse, args.w)
+    args.methods += [m for h in hybrids for m in (h.ld, h.sd) if m not in args.methods]
     # every method that is not a baseline is a checkpoint file or a zoo card / bundle:
     # loaded (and so checked) before the output folder is made
     learnt = [m for m in args.methods if m not in BASELINES]
@@ -164,6 +167,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         split=args.split,
         format=args.format,
         describers=describers,
+        hybrids=hybrids,
+        seed=args.seed,
     )
     print(f"report: {report}")
 
@@ -393,6 +398,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--segmenter", default=None, help="zoo card or bundle labelling SD models' input"
     )
+    p.add_argument(
+        "--hybrid",
+        nargs=2,
+        action="append",
+        metavar=("LD", "SD"),
+        help="fuse two methods (repeatable); W chosen on validation queries that are not scored",
+    )
+    p.add_argument(
+        "--fuse",
+        choices=["eq36", "eq3.6", "linear", "adaptive"],
+        default="eq3.6",
+        help="the hybrids' rule: Eq. 3.6, linear, or a W per query (adaptive)",
+    )
+    p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
+    p.add_argument("--seed", type=int, default=0, help="seed of the validation half")
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")
     p.set_defaults(func=_cmd_evaluate)

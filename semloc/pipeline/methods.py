@@ -3,7 +3,8 @@
 The methods and how each ranks the database are those of the registry
 :mod:`semloc.retrieval.methods`; this module binds them to the pipeline's outputs
 (descriptor stores, predicted masks, the fusion checkpoint). Decision-level hybrids
-(Eq. 3.6) fuse two of them; their W is chosen on the validation split only.
+(Eq. 3.6) fuse two of them (:mod:`semloc.retrieval.hybrid_choice`); their W is chosen on
+the validation split only.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from semloc.data.descriptor_data import ConcatenatedDescriptors
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
 from semloc.retrieval.evaluation import MAX_N
-from semloc.retrieval.hybrid import FUSION_RULES
 from semloc.retrieval.keypoints import keypoint_search
 from semloc.retrieval.methods import METHODS, SINGLE_METHODS
 from semloc.retrieval.search import SearchResult, exact_search
@@ -81,17 +81,3 @@ def search_split(
                 ratio=keypoint["ratio"],
             )
     return results
-
-
-def top(result: SearchResult, k: int) -> SearchResult:
-    """The first ``k`` columns of a result (Eq. 3.6 fuses two top-k lists, thesis k = 10)."""
-    return SearchResult(result.indices[:, :k], result.distances[:, :k])
-
-
-def fused(
-    results: Mapping[str, SearchResult], pair: list[str], w: float, k: int, rule: str
-) -> SearchResult:
-    """``pair = [LD method, SD method]`` fused by ``rule`` (Eq. 3.6 or linear) with weight
-    ``w`` on their top-k lists."""
-    ld, sd = (top(results[m], k) for m in pair)
-    return FUSION_RULES[rule](sd, ld, w)

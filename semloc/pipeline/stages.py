@@ -362,9 +362,8 @@ def _fusion(ctx: Context) -> Outputs:
 
 
 def _search(ctx: Context) -> Outputs:
-    from semloc.pipeline.methods import fused, search_split, top
-    from semloc.retrieval.adaptive import fit_adaptive
-    from semloc.retrieval.hybrid import select_w
+    from semloc.pipeline.methods import search_split
+    from semloc.retrieval.hybrid_choice import choose_hybrid
     from semloc.retrieval.search import save_results
 
     ev = ctx.cfg["evaluation"]
@@ -377,22 +376,13 @@ def _search(ctx: Context) -> Outputs:
     ks = {split: min(ev["k"], len(table.database_and_queries(split)[0])) for split in results}
     hybrids = {}
     for name, pair in ctx.cfg["hybrid"]["pairs"].items():
-        (ld, sd), rule = pair["inputs"], pair["rule"]
-        val, k = results["val"], ks["val"]
-        sd_val, ld_val = top(val[sd], k), top(val[ld], k)
-        if rule == "adaptive":
-            model, curve = fit_adaptive(sd_val, ld_val, q_val, db_val, radius_m=ev["radius_m"])
-            w, extra = model.fixed_w, {"adaptive": model.to_dict()}
-        else:
-            w, curve = select_w(sd_val, ld_val, q_val, db_val, radius_m=ev["radius_m"], rule=rule)
-            extra = {}
-        by_w = {str(x): c for x, c in curve.items()}  # JSON keys
-        hybrids[name] = {"inputs": [ld, sd], "rule": rule, "w": w, "curve": by_w, **extra}
+        (ld, sd), val = pair["inputs"], results["val"]
+        choice = choose_hybrid(
+            val[ld], val[sd], q_val, db_val, pair["rule"], k=ks["val"], radius_m=ev["radius_m"]
+        )
+        hybrids[name] = {"inputs": [ld, sd], **choice.to_dict()}
         for split, found in results.items():
-            if rule == "adaptive":
-                found[name] = model.fuse(top(found[sd], ks[split]), top(found[ld], ks[split]))
-            else:
-                found[name] = fused(found, [ld, sd], w, ks[split], rule)
+            found[name] = choice.apply(found[ld], found[sd], ks[split])
     for split, found in results.items():
         save_results(found, ctx.folder / split)
     write_json_atomic(ctx.folder / "hybrids.json", hybrids)

@@ -1,5 +1,8 @@
 """``semloc evaluate``: score methods on a dataset and write the report.
 
+Hybrids of any two methods (:mod:`semloc.reporting.evaluation_hybrids`) are chosen on
+validation queries that are not scored, and scored beside their inputs.
+
 With two or more methods the report says whether their differences are real: each method
 against the best other one, per panel (all queries, each condition), in points of
 Recall@1 (and Top-1 recall@5 m where the dataset has positions) with a 95 % paired
@@ -15,6 +18,13 @@ import numpy as np
 
 from semloc.data.readers import read_dataset
 from semloc.data.synthtown import save_contact_sheets
+from semloc.reporting.evaluation_hybrids import (
+    HybridRequest,
+    add_hybrids,
+    hybrids_markdown,
+    keep_scored,
+    validation_queries,
+)
 from semloc.reporting.pipeline_report import (
     Outcomes,
     headline_outcomes,
@@ -80,13 +90,25 @@ def evaluate_and_report(
     split: str | None = None,
     format: str | None = None,
     describers: Mapping[str, TableDescriber] | None = None,
+    hybrids: Sequence[HybridRequest] = (),
+    seed: int = 0,
 ) -> Path:
     """Evaluate ``methods`` on the dataset at ``data`` (any reader: ``format``, detected
     when None) and write the report into ``out``; ``describers`` describe the methods that
-    are not baselines (zoo models: :func:`semloc.zoo.evaluate.zoo_describers`)."""
+    are not baselines (zoo models: :func:`semloc.zoo.evaluate.zoo_describers`).
+    ``hybrids`` fuse two of the methods, W chosen on validation queries (``seed``: of the
+    random half used when the dataset has no val split to choose on)."""
     table = read_dataset(data, format=format)
     database, queries = table.database_and_queries(split)
     ranked = rank_methods(database, queries, methods, describers=describers)
+    records: dict = {}
+    if hybrids:
+        inputs = sorted({m for h in hybrids for m in (h.ld, h.sd)})
+        validation = validation_queries(
+            table, split, ranked, database, queries, inputs, describers, seed
+        )
+        records = add_hybrids(ranked, validation, hybrids, RADIUS_M)
+        ranked, queries = keep_scored(ranked, queries, validation.scored)
     results = score_methods(ranked, database, queries, radius_m=RADIUS_M)
     outcomes = headline_outcomes(ranked, queries, database, RADIUS_M)
     comparisons = method_comparisons(outcomes, panel_masks(queries))
@@ -95,11 +117,8 @@ def evaluate_and_report(
     if table.has_labels():
         images = {p.stem: p for p in save_contact_sheets(table, out / "contact_sheets")}
     sections = [comparisons_markdown(comparisons)] if comparisons else []
-    return write_report(
-        results,
-        out,
-        title=title,
-        images=images,
-        sections=sections,
-        extra={"comparisons": comparisons},
-    )
+    extra: dict = {"comparisons": comparisons}
+    if records:
+        sections.insert(0, hybrids_markdown(records))
+        extra |= {"hybrids": records, "scored_queries": len(queries)}
+    return write_report(results, out, title=title, images=images, sections=sections, extra=extra)
