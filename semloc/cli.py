@@ -147,8 +147,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     from semloc.descriptors.baselines import BASELINES
     from semloc.reporting.evaluation_hybrids import hybrid_requests
     from semloc.reporting.evaluation_report import evaluate_and_report
-    from semloc.tasks.extract import checkpoint_describer
-    from semloc.zoo.evaluate import zoo_describers
+    from semloc.zoo.evaluate import checkpoint_describers, zoo_describers
 
     hybrids = hybrid_requests(args.hybrid or [], args.fuse, args.w)
     args.methods += [m for h in hybrids for m in (h.ld, h.sd) if m not in args.methods]
@@ -157,7 +156,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     learnt = [m for m in args.methods if m not in BASELINES]
     checkpoints = [m for m in learnt if Path(m).is_file()]
     zoo = [m for m in learnt if m not in checkpoints]
-    describers = {m: checkpoint_describer(m) for m in checkpoints}
+    describers = checkpoint_describers(checkpoints, args.segmenter)
     describers |= zoo_describers(zoo, args.segmenter) if zoo else {}
     out = ensure_writable_dir(Path(args.out))
     report = evaluate_and_report(

@@ -141,3 +141,31 @@ def test_bad_hybrid_options_are_one_line_errors(tiny, tmp_path, capsys, extra, n
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_an_sd_checkpoint_with_a_segmenter_describes_its_masks_as_the_zoo_does(
+    tiny, tmp_path, save_untrained_checkpoint
+):
+    from semloc.data.readers import read_dataset
+    from semloc.retrieval.metrics import evaluate
+    from semloc.retrieval.search import exact_search
+    from semloc.zoo import describe_semantic, load
+    from semloc.zoo.export import export_checkpoint
+
+    checkpoint = tmp_path / "sd.ckpt"
+    save_untrained_checkpoint(checkpoint, {"modality": "segmentation", "image_size": [72, 96]})
+    segmenter = "deeplab-synthtown-small"
+    out = tmp_path / "r"
+    argv = ["evaluate", "--data", str(tiny), "--methods", str(checkpoint), "--split", "test"]
+    assert main([*argv, "--segmenter", segmenter, "--out", str(out)]) == 0
+    got = _report(out)["methods"][str(checkpoint)]["recall@n"]
+
+    database, queries = read_dataset(tiny).database_and_queries("test")
+    sd = load(export_checkpoint(checkpoint, tmp_path / "bundle"))
+    db, q = (
+        describe_semantic(load(segmenter), sd, [t.resolve(p) for p in t.paths()])
+        for t in (database, queries)
+    )
+    found = exact_search(q, db, k=min(20, len(database)))
+    expected = evaluate(found.indices, queries, database, radius_m=25.0)["recall@N"]
+    assert [got[n] for n in ("1", "5", "10")] == pytest.approx([expected[n] for n in (1, 5, 10)])

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import inspect
 import os
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -86,6 +88,32 @@ def zoo_describers(
             raise SemlocInputError(
                 f"{name}: input.modality: expected rgb or segmentation, got {model.modality}"
             )
+    return describers
+
+
+def checkpoint_describers(
+    checkpoints: Sequence[str | os.PathLike], segmenter: str | os.PathLike | None = None
+) -> dict[str, TableDescriber]:
+    """A :data:`~semloc.retrieval.evaluation.TableDescriber` per PlaceRecognitionModule
+    checkpoint, for ``semloc evaluate``. Without ``segmenter`` each describes its images as
+    in training (:func:`~semloc.tasks.extract.checkpoint_describer`; an SD checkpoint reads
+    the rows' label maps). With one, an SD checkpoint describes the colour-coded masks the
+    segmenter predicts for the photographs, as a zoo SD model does: the checkpoint is
+    exported to a temporary bundle (:func:`~semloc.zoo.export.export_checkpoint`) and read
+    back, so both paths share one implementation."""
+    from semloc.tasks.extract import checkpoint_describer, datamodule_settings
+    from semloc.zoo.export import export_checkpoint
+
+    labeller = None if segmenter is None else load(segmenter)
+    describers: dict[str, TableDescriber] = {}
+    for checkpoint in checkpoints:
+        modality = datamodule_settings(Path(checkpoint), None).get("modality", "rgb")
+        if labeller is None or modality != "segmentation":
+            describers[str(checkpoint)] = checkpoint_describer(checkpoint)
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            model = load(export_checkpoint(checkpoint, Path(tmp) / "bundle"))
+        describers[str(checkpoint)] = _semantic_describer(labeller, model)
     return describers
 
 
