@@ -1,0 +1,145 @@
+"""Build the zoo's real-world segmenter `deeplab-camvid`: DeepLabV3+ trained on CamVid.
+
+    python scripts/build_camvid_zoo.py [--epochs 20] [--camvid DIR] [--work runs/zoo-build]
+
+1. ``semloc fit --config configs/segmentation/camvid.yaml`` on CamVid's train split
+   (MobileNetV2 ImageNet encoder, 256x320 inputs, ASPP rates that follow the input size,
+   channels-last), ``--epochs`` epochs; it resumes from ``last.ckpt`` when interrupted.
+2. The best epoch (val mIoU) is exported as a float16 bundle in ``zoo/bundles/``.
+3. The bundle itself is scored on CamVid's test split at the label resolution (360x480,
+   void ignored): per-class IoU and their mean go in the card ``zoo/deeplab-camvid.yaml``
+   with the training wall time, so the card states what the shipped weights do.
+
+CamVid is read from ``--camvid`` (default ``$SEMLOC_SHARED_DATA/camvid``, else
+``../shared/data/camvid``); it is never copied into the repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from semloc.cli import main as semloc_main
+from semloc.data.images import load_label, load_rgb
+from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
+from semloc.data.readers import read_dataset
+from semloc.io import write_json_atomic
+from semloc.zoo.bundle import bundle_digest, bundle_size, read_yaml, write_yaml
+from semloc.zoo.cards import REPO_ZOO
+from semloc.zoo.export import METRICS_FILE, export_checkpoint
+from semloc.zoo.model import load
+
+REPO = Path(__file__).resolve().parents[1]
+NAME = "deeplab-camvid"
+CONFIG = REPO / "configs" / "segmentation" / "camvid.yaml"
+BUNDLE = REPO_ZOO / "bundles" / NAME
+
+
+def train(camvid: Path, work: Path, epochs: int) -> tuple[Path, float]:
+    """The best checkpoint of the CamVid fit (resumed from its last.ckpt) and its wall
+    time, summed over the runs that trained it (``<work>/deeplab-camvid/wall_s.json``)."""
+    run = work / NAME
+    clock = run / "wall_s.json"
+    earlier = json.loads(clock.read_text())["wall_s"] if clock.is_file() else 0.0
+    args = ["fit", "--config", str(CONFIG), f"--data.root={camvid}"]
+    args += [f"--trainer.max_epochs={epochs}", f"--trainer.default_root_dir={run}"]
+    logger = "--trainer.logger.init_args"
+    args += [f"{logger}.save_dir={work}", f"{logger}.name={NAME}", f"{logger}.version=0"]
+    checkpoints = work / NAME / "version_0" / "checkpoints"
+    if (checkpoints / "last.ckpt").is_file():
+        args.append(f"--ckpt_path={checkpoints / 'last.ckpt'}")
+    start = time.perf_counter()
+    if semloc_main(args) != 0:
+        raise SystemExit("training deeplab-camvid failed")
+    wall = earlier + time.perf_counter() - start
+    write_json_atomic(clock, {"wall_s": wall})
+    return max(checkpoints.glob("best-*.ckpt"), key=lambda p: p.stat().st_mtime), wall
+
+
+def test_iou(bundle: Path, camvid: Path) -> dict:
+    """Per-class IoU and mean of the bundle on CamVid test at the label resolution."""
+    model = load(bundle)
+    table = read_dataset(camvid)
+    test = table.subset(table.column("split") == "test")
+    conf = np.zeros((N_CLASSES, N_CLASSES), dtype=np.int64)
+    paths, labels = list(test.absolute("path")), list(test.absolute("label_path"))
+    for start in range(0, len(paths), 8):
+        images = [load_rgb(p) for p in paths[start : start + 8]]
+        for predicted, label in zip(model.segment(images), labels[start : start + 8], strict=True):
+            truth = load_label(label)
+            keep = truth != VOID
+            pairs = truth[keep].astype(np.int64) * N_CLASSES + predicted[keep]
+            conf += np.bincount(pairs, minlength=N_CLASSES**2).reshape(N_CLASSES, N_CLASSES)
+    inter = np.diag(conf).astype(float)
+    union = conf.sum(0) + conf.sum(1) - inter
+    per_class = {
+        name: round(float(inter[c] / union[c]), 4) for c, name in enumerate(CAMVID_CLASSES)
+    }
+    return {
+        "test/miou": round(float(np.mean(list(per_class.values()))), 4),
+        **{f"test/iou/{name}": value for name, value in per_class.items()},
+        "test/images": len(paths),
+    }
+
+
+def card(bundle: Path, metrics: dict, wall_s: float, epochs: int) -> dict:
+    echo = read_yaml(bundle / "training.yaml", "training config echo")
+    recorded = json.loads((bundle / METRICS_FILE).read_text())
+    return {
+        "name": NAME,
+        "task": "segmentation",
+        "description": "DeepLabV3+ (MobileNetV2 encoder, ImageNet init) for the 11 CamVid "
+        "classes, trained on CamVid's train split (real Cambridge street photographs) at "
+        "256x320: the zoo's real-world segmenter.",
+        "data": {
+            "dataset": "CamVid (SegNet copy: train 367 / val 101 / test 233 images, 360x480)",
+            "generate": "not generated: place CamVid at $SEMLOC_SHARED_DATA/camvid",
+        },
+        "training": {
+            "config": str(CONFIG.relative_to(REPO)),
+            "steps": [
+                f"semloc fit --config {CONFIG.relative_to(REPO)} --trainer.max_epochs={epochs}",
+                "semloc export --ckpt BEST.ckpt --dtype float16 --out BUNDLE",
+            ],
+            "builder": "scripts/build_camvid_zoo.py",
+            "epochs": epochs,
+            "wall_s": round(wall_s),
+            "hardware": f"{os.cpu_count()} CPU cores",
+            "recorded_metrics": recorded.get("metrics", {}),
+            "hyper_parameters": echo.get("model", {}),
+            "data": echo.get("data", {}),
+        },
+        "metrics": metrics,
+        "weights": {
+            "path": bundle.relative_to(REPO_ZOO).as_posix(),
+            "format": "semloc zoo bundle, float16 weights",
+        },
+        "sha256": bundle_digest(bundle),
+        "size": bundle_size(bundle),
+        "license": "Apache-2.0 (code and weights); CamVid: its authors' research terms",
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--epochs", type=int, default=20)
+    shared = Path(os.environ.get("SEMLOC_SHARED_DATA", REPO.parent / "shared" / "data"))
+    parser.add_argument("--camvid", type=Path, default=shared / "camvid")
+    parser.add_argument("--work", type=Path, default=REPO / "runs" / "zoo-build")
+    args = parser.parse_args()
+    best, wall = train(args.camvid.resolve(), args.work.resolve(), args.epochs)
+    export_checkpoint(best, BUNDLE, name=NAME, dtype="float16")
+    metrics = test_iou(BUNDLE, args.camvid.resolve())
+    write_yaml(REPO_ZOO / f"{NAME}.yaml", card(BUNDLE, metrics, wall, args.epochs))
+    print(f"{NAME}: test mIoU {metrics['test/miou']:.3f} ({args.epochs} epochs, {wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
