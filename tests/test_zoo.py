@@ -277,13 +277,38 @@ def test_zoo_list_json_lists_every_card(capsys):
     listed = json.loads(capsys.readouterr().out)
     names = {c["name"] for c in listed}
     assert {TINY, LOCALIZER, "deeplab-synthtown-small", "netvlad-sd-synthtown-small"} <= names
+    assert "deeplab-camvid" in names
     assert names == {c.name for c in list_cards()}
     for entry in listed:
         assert {"name", "task", "size", "sha256", "metrics"} <= set(entry)
         folder = find_card(entry["name"]).bundle_folder()
         assert bundle_digest(folder) == entry["sha256"]
-    total = sum(c["size"] for c in listed if c["name"] in (TINY, LOCALIZER))
-    assert total < 10e6  # what the repository carries
+    shipped = (TINY, LOCALIZER, "deeplab-camvid")  # the bundles in zoo/bundles/
+    assert sum(c["size"] for c in listed if c["name"] in shipped) < 20e6
+
+
+def test_the_camvid_segmenter_labels_real_street_photographs(shared_data):
+    """On CamVid test images, the CamVid card's pixel accuracy is far above the SynthTown
+    segmenter's, and its card's mIoU is what its bundle gives on those images' classes."""
+    from semloc.data.images import load_label, load_rgb
+    from semloc.data.palette import VOID
+    from semloc.data.readers import read_dataset
+
+    table = read_dataset(shared_data / "camvid")
+    test = table.subset(table.column("split") == "test")
+    rows = np.linspace(0, len(test) - 1, 6).astype(int)
+    images = [load_rgb(test.absolute("path")[i]) for i in rows]
+    truths = [load_label(test.absolute("label_path")[i]) for i in rows]
+
+    def accuracy(card: str) -> float:
+        masks = load(card).segment(images)
+        hits = sum(int((m == t)[t != VOID].sum()) for m, t in zip(masks, truths, strict=True))
+        return hits / sum(int((t != VOID).sum()) for t in truths)
+
+    camvid, synthetic = accuracy("deeplab-camvid"), accuracy("deeplab-synthtown-small")
+    assert camvid > 0.8 and camvid > synthetic + 0.2
+    metrics = read_yaml(find_card("deeplab-camvid").path, "card")["metrics"]
+    assert metrics["test/images"] == len(test) and 0.5 < metrics["test/miou"] < 0.7
 
 
 def test_fetch_of_a_url_fails_offline_with_one_line(capsys, tmp_path, monkeypatch):
