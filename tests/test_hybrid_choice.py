@@ -100,7 +100,9 @@ def test_evaluate_chooses_w_on_the_val_split_and_scores_the_test_split(tiny, tmp
     r1 = {m: report["methods"][m]["recall@n"]["1"] for m in report["methods"]}
     if hybrid["fallback"] is not None:  # the fallback's test scores are its input's
         assert r1[name] == r1[hybrid["inputs"][hybrid["fallback"] == "sd"]]
-    assert "## Hybrids" in (out / "report.md").read_text()
+    markdown = (out / "report.md").read_text()
+    assert "## Hybrids" in markdown and "w_ablation_0.png" in markdown  # the swept W's curve
+    assert (out / "w_ablation_0.png").stat().st_size > 0
 
 
 def test_without_a_val_split_w_is_chosen_on_a_seeded_half_and_the_other_half_scored(

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -170,3 +171,18 @@ def hybrids_markdown(records: Mapping[str, Mapping[str, Any]]) -> str:
             f"| {v['ld_recall@1']:.3f} | {v['sd_recall@1']:.3f} | {used} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def w_ablation_plots(records: Mapping[str, Mapping[str, Any]], out: Path) -> dict[str, Path]:
+    """A W ablation plot (validation Recall@1/5 per W) of each hybrid whose W was swept,
+    as the pipeline draws them: ``{caption: path}`` for the report."""
+    from semloc.retrieval.hybrid import plot_w_ablation
+
+    images = {}
+    for i, (name, record) in enumerate(records.items()):
+        if len(record["curve"]) > 1:
+            target = out / f"w_ablation_{i}.png"
+            curve = {float(w): c for w, c in record["curve"].items()}
+            plot_w_ablation(curve, target, chosen_w=record["w"])
+            images[f"W ablation of {name} (validation queries)"] = target
+    return images

@@ -24,6 +24,7 @@ from semloc.reporting.evaluation_hybrids import (
     hybrids_markdown,
     keep_scored,
     validation_queries,
+    w_ablation_plots,
 )
 from semloc.reporting.pipeline_report import (
     Outcomes,
@@ -121,4 +122,5 @@ def evaluate_and_report(
     if records:
         sections.insert(0, hybrids_markdown(records))
         extra |= {"hybrids": records, "scored_queries": len(queries)}
+        images |= w_ablation_plots(records, out)
     return write_report(results, out, title=title, images=images, sections=sections, extra=extra)
