@@ -105,9 +105,7 @@ def test_evaluate_chooses_w_on_the_val_split_and_scores_the_test_split(tiny, tmp
     assert (out / "w_ablation_0.png").stat().st_size > 0
 
 
-def test_without_a_val_split_w_is_chosen_on_a_seeded_half_and_the_other_half_scored(
-    tiny, tmp_path
-):
+def test_without_a_val_split_w_is_chosen_on_a_seeded_half_and_the_other_half_scored(tiny, tmp_path):
     runs = []
     for seed, folder in ((0, "a"), (0, "b"), (1, "c")):
         out = tmp_path / folder

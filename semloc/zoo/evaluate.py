@@ -109,7 +109,7 @@ def checkpoint_describers(
     for checkpoint in checkpoints:
         modality = datamodule_settings(Path(checkpoint), None).get("modality", "rgb")
         if labeller is None or modality != "segmentation":
-            describers[str(checkpoint)] = checkpoint_describer(checkpoint)
+            describers[str(checkpoint)] = checkpoint_describer(Path(checkpoint))
             continue
         with tempfile.TemporaryDirectory() as tmp:
             model = load(export_checkpoint(checkpoint, Path(tmp) / "bundle"))
