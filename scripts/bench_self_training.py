@@ -15,7 +15,14 @@ self-training on SynthTown, against the thesis's image-level selection and an or
    - ``cbst_round1``: class-balanced pixel selection (each class's top ``keep``
      fraction of confident pixels, the rest void) over the train/val query images,
      student initialised from the teacher;
-   - ``cbst_round2``: round 1's student re-labels, a new student starts from it.
+   - ``cbst_round2``: round 1's student re-labels, a new student starts from it;
+   - ``cbst_daylight``: class-balanced labels of the daylight traversals only (overcast,
+     sunny, long-term, streetview: the source city's light, where the teacher's labels
+     are best), the student trained with the ``conditions`` augmentation, which darkens,
+     fogs and snows them: can clean labels plus synthetic conditions teach the hard
+     conditions better than the teacher's own labels of them?
+   - ``cbst_daylight_round2``: that student re-labels every traversal (class-balanced),
+     and a new student starts from it.
 3. ``oracle``: the same budget on the same train/val query images with their
    ground-truth labels (SynthTown has them; used only to measure).
 
@@ -23,6 +30,9 @@ mIoU per condition on held-out test-split images (never used for training by any
 model; at most ``--per-condition`` per condition, ground truth used only to measure).
 Writes ``synthtown_weak`` maps into benchmarks/results/segmentation.json (the other
 keys are kept) and the command beside them.
+
+A model whose finished checkpoint an earlier run left in ``--work`` is kept, not trained
+again (so an interrupted run resumes).
 
 Usage: python scripts/bench_self_training.py [--preset small] [--teacher-epochs 20]
        [--student-epochs 8] [--keep 0.5]
@@ -34,6 +44,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +65,15 @@ from semloc.weak._common import random_split  # the thesis 75/25 split of a trai
 
 SIZE = (120, 160)
 LABELLER = "teacher_colour"  # the students' teacher, fixed: semloc's default augmentation
+NOTES = (
+    "Segmentation configs with atrous_rates: auto and channels_last: true. Students "
+    "trained with the conditions augmentation; cbst_round1 and cbst_daylight start from "
+    "the teacher, cbst_round2 / cbst_daylight_round2 from their labeller; retrained1/2 and "
+    "the oracle from ImageNet. wall_s: this invocation only (finished models of an earlier "
+    "run in --work are kept, not retrained)."
+)
+# the query traversals in the source city's light (chosen by their conditions, not by scores)
+DAYLIGHT = ("overcast", "sunny", "long-term", "streetview")
 
 
 def oracle_table(data: GeoImageTable, out: Path, seed: int) -> Path:
@@ -113,9 +133,15 @@ def main() -> int:
     started = time.perf_counter()
     if args.score_existing:
         return write_scores(args, existing_checkpoints(work), evaluation, started)
+    done = existing_checkpoints(work)  # a model an earlier run finished is kept
     ckpts: dict[str, Path] = {}
-    for preset in ("colour", "conditions"):
-        ckpts[f"teacher_{preset}"], wall = fit(
+
+    def trained(name: str, train: Callable[[], Path]) -> Path:
+        ckpts[name] = done[name] if name in done else train()
+        return ckpts[name]
+
+    def teacher_fit(preset: str) -> Path:
+        ckpt, wall = fit(
             "synthtown_source",
             data_dir / "source-city",
             work / f"teacher_{preset}",
@@ -123,6 +149,10 @@ def main() -> int:
             f"--data.augment={preset}",
         )
         print(f"teacher {preset}: {wall:.0f} s")
+        return ckpt
+
+    for preset in ("colour", "conditions"):
+        trained(f"teacher_{preset}", lambda preset=preset: teacher_fit(preset))
     teacher = LABELLER
     predicted = work / "predicted-teacher"
     predict_masks(ckpts[teacher], data, predicted, image_size=SIZE)
@@ -131,8 +161,9 @@ def main() -> int:
     adjust_dataset(data_dir / "source-city", target, work / "adjusted")
     build_retrain2(work / "retrain1", work / "adjusted", work / "retrain2")
     for name in ("retrain1", "retrain2"):
-        ckpts[f"{name[:-1]}ed{name[-1]}"] = student(
-            name, work / name, work, args.student_epochs, None
+        trained(
+            f"{name[:-1]}ed{name[-1]}",
+            lambda name=name: student(name, work / name, work, args.student_epochs, None),
         )
     labeller = ckpts[teacher]
     source = predicted
@@ -140,13 +171,36 @@ def main() -> int:
         selected = work / f"cbst{round_}"
         select_class_balanced(source, selected, keep_fraction=args.keep)
         name = f"cbst_round{round_}"
-        ckpts[name] = student(name, selected, work, args.student_epochs, labeller)
-        labeller = ckpts[name]
+        labeller = trained(
+            name,
+            lambda name=name, selected=selected, init=labeller: student(
+                name, selected, work, args.student_epochs, init
+            ),
+        )
         source = work / f"predicted-round{round_}"
         if round_ == 1:
             predict_masks(labeller, data, source, image_size=SIZE)
+    daylight = work / "cbst-daylight"
+    select_class_balanced(predicted, daylight, keep_fraction=args.keep, traversals=DAYLIGHT)
+    trained(
+        "cbst_daylight",
+        lambda: student("cbst_daylight", daylight, work, args.student_epochs, ckpts[teacher]),
+    )
+    relabelled = work / "predicted-daylight"  # the daylight student re-labels every traversal
+    predict_masks(ckpts["cbst_daylight"], data, relabelled, image_size=SIZE)
+    select_class_balanced(relabelled, work / "cbst-daylight2", keep_fraction=args.keep)
+    trained(
+        "cbst_daylight_round2",
+        lambda: student(
+            "cbst_daylight_round2",
+            work / "cbst-daylight2",
+            work,
+            args.student_epochs,
+            ckpts["cbst_daylight"],
+        ),
+    )
     oracle = oracle_table(data, work / "oracle-set", seed=0)
-    ckpts["oracle"] = student("oracle", oracle, work, args.student_epochs, None)
+    trained("oracle", lambda: student("oracle", oracle, work, args.student_epochs, None))
     return write_scores(args, ckpts, evaluation, started)
 
 
@@ -159,6 +213,8 @@ def existing_checkpoints(work: Path) -> dict[str, Path]:
         "retrained2": "retrain2/synthtown_retrain1",
         "cbst_round1": "cbst_round1/synthtown_retrain1",
         "cbst_round2": "cbst_round2/synthtown_retrain1",
+        "cbst_daylight": "cbst_daylight/synthtown_retrain1",
+        "cbst_daylight_round2": "cbst_daylight_round2/synthtown_retrain1",
         "oracle": "oracle/synthtown_retrain1",
     }
     found = {}
@@ -191,7 +247,7 @@ def write_scores(
     weak = {name: {c: round(v, 4) for c, v in s.items()} for name, s in scores.items()}
     payload["synthtown_weak"] = {"teacher": weak[teacher], **weak}
     payload["self_training"] = {
-        "command": " ".join(["python", *sys.argv]),
+        "command": " ".join(["python", "scripts/bench_self_training.py", *sys.argv[1:]]),
         "preset": args.preset,
         "teacher_used": teacher,
         "epochs": {"teacher": args.teacher_epochs, "student": args.student_epochs},
@@ -204,6 +260,7 @@ def write_scores(
         },
         "evaluation": f"test-split images, <= {args.per_condition} per condition",
         "wall_s": round(time.perf_counter() - started, 1),
+        "notes": NOTES,
     }  # fmt: skip
     write_json_atomic(out, payload)
     print(f"-> {out}")
