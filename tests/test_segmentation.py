@@ -56,7 +56,7 @@ def test_pads_to_stride_and_crops_logits_back():
         ((120, 160), 16, (1, 3, 4)),  # 8x10 map: 6/12/18 x 8/33 = 1.45, 2.91, 4.36
         ((120, 160), 8, (3, 5, 8)),  # 15x20 map: x 15/33 = 2.73, 5.45, 8.18
         ((360, 480), 16, (4, 8, 13)),  # 23x30 map: x 23/33 = 4.18, 8.36, 12.55
-        ((16, 16), 16, (1, 2, 3)),  # 1x1 map: all round to 0, kept >= 1 and increasing
+        ((16, 16), 16, (1, 2, 3)),  # 1x1 map: 0.18, 0.36, 0.55 -> at least 1, increasing
     ],
 )
 def test_atrous_rates_follow_the_feature_map(size, stride, rates):
