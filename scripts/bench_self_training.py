@@ -72,7 +72,7 @@ NOTES = (
     "the oracle from ImageNet. wall_s: this invocation only (finished models of an earlier "
     "run in --work are kept, not retrained)."
 )
-# the query traversals in the source city's light (chosen by their conditions, not by scores)
+# the query traversals in the source city's daylight conditions
 DAYLIGHT = ("overcast", "sunny", "long-term", "streetview")
 
 
