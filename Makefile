@@ -24,16 +24,16 @@ test: $(STAMP) lint typecheck
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check semloc tests scripts
-	$(BIN)/ruff format --check semloc tests scripts
+	$(BIN)/ruff check semloc tests scripts hubconf.py
+	$(BIN)/ruff format --check semloc tests scripts hubconf.py
 
 # mypy reads its settings ([tool.mypy]: the files, the untyped packages) from pyproject.toml
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
 format: $(STAMP)
-	$(BIN)/ruff check --fix semloc tests scripts
-	$(BIN)/ruff format semloc tests scripts
+	$(BIN)/ruff check --fix semloc tests scripts hubconf.py
+	$(BIN)/ruff format semloc tests scripts hubconf.py
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_synthtown_difficulty.py

@@ -3,16 +3,22 @@
 On the VPR-Bench sets SPED (607 queries: seasons, day/night) and Corridor (111), through
 ``semloc evaluate`` exactly as a user runs it:
 
-- ``thumbnail``; ``netvlad-ld-synthtown-small`` (LD-VL);
+- ``thumbnail``; the LD-VL models ``netvlad-ld-synthtown-small`` (triplet-trained on
+  SynthTown) and ``netvlad-ld-imagenet`` (ImageNet features, CamVid centroids, no
+  triplet training);
 - ``deeplab-camvid`` / ``deeplab-synthtown-small``: the hand-crafted SD (Eq. 3.1) of the
   masks of the CamVid segmenter / the SynthTown one;
-- ``netvlad-sd-synthtown-small`` (SD-VL) on ``deeplab-camvid``'s masks;
-- Eq. 3.6 hybrids of LD with each SD input. The sets have no val split, so W is chosen on
-  a seeded half of the queries and every method is scored on the other half; a hybrid
-  that does not beat LD on that half falls back to LD.
+- SD-VL on ``deeplab-camvid``'s masks: ``netvlad-sd-synthtown-small`` (trained on
+  SynthTown masks) and ``netvlad-sd-camvid`` (ImageNet features, centroids from
+  ``deeplab-camvid``'s masks of CamVid);
+- hybrids of LD with each SD input, once with Eq. 3.6 and once with the linear rule. The
+  sets have no val split, so W is chosen on a seeded half of the queries and every
+  method is scored on the other half; a hybrid that does not beat its better input on
+  that half falls back to it.
 
-A set whose report exists in ``--work`` is not evaluated again. Writes
-benchmarks/results/real_hybrids.json (Recall@1/5/10 per method, each hybrid's choice).
+A run whose report exists in ``--work`` is not evaluated again. Writes
+benchmarks/results/real_hybrids.json (per set and rule: Recall@1/5/10 per method, each
+hybrid's choice).
 Usage: python scripts/bench_real_hybrids.py [--vpr DIR] [--work runs/bench-real-hybrids]
 """
 
@@ -28,16 +34,17 @@ from semloc.cli import main as semloc_main
 from semloc.io import write_json_atomic
 
 REPO = Path(__file__).resolve().parents[1]
-LD = "netvlad-ld-synthtown-small"
-SD_NET = "netvlad-sd-synthtown-small"
-METHODS = ["thumbnail", LD, "deeplab-camvid", "deeplab-synthtown-small", SD_NET]
-HYBRIDS = [[LD, "deeplab-camvid"], [LD, SD_NET]]
+LD, LD_IMAGENET = "netvlad-ld-synthtown-small", "netvlad-ld-imagenet"
+SD_NET, SD_CAMVID = "netvlad-sd-synthtown-small", "deeplab-camvid+netvlad-sd-camvid"
+METHODS = ["thumbnail", LD, LD_IMAGENET, "deeplab-camvid", "deeplab-synthtown-small", SD_NET]
+HYBRIDS = [[LD, "deeplab-camvid"], [LD, SD_NET], [LD_IMAGENET, SD_CAMVID]]
 SETS = ("sped", "corridor")
+RULES = ("eq3.6", "linear")
 
 
-def arguments(data: Path, out: Path) -> list[str]:
-    argv = ["evaluate", "--data", str(data), "--methods", *METHODS]
-    argv += ["--segmenter", "deeplab-camvid"]
+def arguments(data: Path, rule: str, out: Path) -> list[str]:
+    argv = ["evaluate", "--data", str(data), "--methods", *METHODS, SD_CAMVID]
+    argv += ["--segmenter", "deeplab-camvid", "--fuse", rule]
     for pair in HYBRIDS:
         argv += ["--hybrid", *pair]
     return [*argv, "--out", str(out)]
@@ -50,7 +57,7 @@ def compact(report: dict) -> dict:
     }
     hybrids = {
         name: {
-            "w": h["w"],
+            "w": h["w_selected"],
             "fallback": h["fallback"],
             "validation": {k: round(v, 4) for k, v in h["validation"].items()},
             "validation_queries": h["validation_queries"],
@@ -69,15 +76,17 @@ def main() -> int:
     args = parser.parse_args()
     record: dict = {"command": "python scripts/bench_real_hybrids.py " + " ".join(sys.argv[1:])}
     for name in SETS:
-        out = args.work / name
-        argv = arguments(args.vpr / name, out)
-        if not (out / "report.json").is_file() and semloc_main(argv) != 0:
-            raise SystemExit(f"semloc evaluate on {name} failed")
-        shown = arguments(Path(os.path.relpath(args.vpr / name, REPO)), Path("OUT"))
-        record[name] = {
-            "semloc": "semloc " + " ".join(shown),
-            **compact(json.loads((out / "report.json").read_text())),
-        }
+        record[name] = {}
+        for rule in RULES:
+            out = args.work / name / rule
+            argv = arguments(args.vpr / name, rule, out)
+            if not (out / "report.json").is_file() and semloc_main(argv) != 0:
+                raise SystemExit(f"semloc evaluate on {name} ({rule}) failed")
+            shown = arguments(Path(os.path.relpath(args.vpr / name, REPO)), rule, Path("OUT"))
+            record[name][rule] = {
+                "semloc": "semloc " + " ".join(shown),
+                **compact(json.loads((out / "report.json").read_text())),
+            }
     write_json_atomic(args.out, record)
     print(f"wrote {args.out}")
     return 0

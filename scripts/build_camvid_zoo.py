@@ -7,8 +7,9 @@
    channels-last), ``--epochs`` epochs; it resumes from ``last.ckpt`` when interrupted.
 2. The best epoch (val mIoU) is exported as a float16 bundle in ``zoo/bundles/``.
 3. The bundle itself is scored on CamVid's test split at the label resolution (360x480,
-   void ignored): per-class IoU and their mean go in the card ``zoo/deeplab-camvid.yaml``
-   with the training wall time, so the card states what the shipped weights do.
+   void ignored): per-class IoU and their mean go in the card
+   ``semloc/zoo/model_cards/deeplab-camvid.yaml`` with the training wall time, so the card
+   states what the shipped weights do.
 
 CamVid is read from ``--camvid`` (default ``$SEMLOC_SHARED_DATA/camvid``, else
 ``../shared/data/camvid``); it is never copied into the repository.
@@ -30,8 +31,8 @@ from semloc.data.images import load_label, load_rgb
 from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.data.readers import read_dataset
 from semloc.io import write_json_atomic
-from semloc.zoo.bundle import bundle_digest, bundle_size, read_yaml, write_yaml
-from semloc.zoo.cards import REPO_ZOO
+from semloc.zoo.bundle import read_yaml, write_yaml
+from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
 from semloc.zoo.export import METRICS_FILE, export_checkpoint
 from semloc.zoo.model import load
 
@@ -116,12 +117,7 @@ def card(bundle: Path, metrics: dict, wall_s: float, epochs: int) -> dict:
             "data": echo.get("data", {}),
         },
         "metrics": metrics,
-        "weights": {
-            "path": bundle.relative_to(REPO_ZOO).as_posix(),
-            "format": "semloc zoo bundle, float16 weights",
-        },
-        "sha256": bundle_digest(bundle),
-        "size": bundle_size(bundle),
+        **bundle_fields(bundle, "semloc zoo bundle, float16 weights"),
         "license": "Apache-2.0 (code and weights); CamVid: its authors' research terms",
     }
 
@@ -136,7 +132,7 @@ def main() -> int:
     best, wall = train(args.camvid.resolve(), args.work.resolve(), args.epochs)
     export_checkpoint(best, BUNDLE, name=NAME, dtype="float16")
     metrics = test_iou(BUNDLE, args.camvid.resolve())
-    write_yaml(REPO_ZOO / f"{NAME}.yaml", card(BUNDLE, metrics, wall, args.epochs))
+    write_yaml(CARDS_DIR / f"{NAME}.yaml", card(BUNDLE, metrics, wall, args.epochs))
     print(f"{NAME}: test mIoU {metrics['test/miou']:.3f} ({args.epochs} epochs, {wall:.0f} s)")
     return 0
 

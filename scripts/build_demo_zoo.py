@@ -5,7 +5,8 @@
 Everything is reproducible from the repository: the SynthTown sets are generated
 (seed 0) when missing, every model is trained with its config in ``configs/zoo/``
 (LightningCLI, ``semloc fit``), exported with ``semloc.zoo.export`` and described by a
-card ``zoo/<name>.yaml`` whose metrics are measured on the exported bundle itself. Steps:
+card ``semloc/zoo/model_cards/<name>.yaml`` whose metrics are measured on the exported
+bundle itself. Steps:
 
 1. ``deeplab-synthtown-small``: a 0.6 M-parameter DeepLabV3+ on SynthTown `small` labels;
 2. the segmenter's masks of every `small` image (``<work>/masks``, the SD input);
@@ -37,8 +38,8 @@ from semloc.data.readers import read_dataset
 from semloc.data.synthtown import generate
 from semloc.io import write_json_atomic, write_with_atomic
 from semloc.training.projection import add_pca
-from semloc.zoo.bundle import bundle_digest, bundle_size, read_yaml, write_yaml
-from semloc.zoo.cards import REPO_ZOO
+from semloc.zoo.bundle import bundle_size, read_yaml, write_yaml
+from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
 from semloc.zoo.evaluate import evaluate_model
 from semloc.zoo.export import export_checkpoint
 from semloc.zoo.localizer import export_localizer
@@ -171,12 +172,7 @@ def _card(name: str, task: str, description: str, training: dict, metrics: dict)
         },
         "training": training,
         "metrics": metrics,
-        "weights": {
-            "path": folder.relative_to(REPO_ZOO).as_posix(),
-            "format": "semloc zoo bundle, float16 weights",
-        },
-        "sha256": bundle_digest(folder),
-        "size": bundle_size(folder),
+        **bundle_fields(folder, "semloc zoo bundle, float16 weights"),
         "license": "Apache-2.0 (code and weights; SynthTown data is generated)",
     }
 
@@ -289,9 +285,9 @@ def main() -> None:
         cards |= {LOCALIZER, *ROLES}  # their bundles live in the new localizer
     for recipe in RECIPES:
         if recipe.name in cards:
-            write_yaml(REPO_ZOO / f"{recipe.name}.yaml", _model_card(recipe))
+            write_yaml(CARDS_DIR / f"{recipe.name}.yaml", _model_card(recipe))
     if LOCALIZER in cards:
-        write_yaml(REPO_ZOO / f"{LOCALIZER}.yaml", _localizer_card())
+        write_yaml(CARDS_DIR / f"{LOCALIZER}.yaml", _localizer_card())
     total = sum(bundle_size(home(n)) for n in names if home(n).parent == BUNDLES)
     print(f"zoo: {len(names)} models, {total / 1e6:.2f} MB in {BUNDLES}")
 

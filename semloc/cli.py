@@ -149,10 +149,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     from semloc.reporting.evaluation_report import evaluate_and_report
     from semloc.zoo.evaluate import checkpoint_describers, zoo_describers
 
-    hybrids = hybrid_requests(args.hybrid or [], args.fuse, args.w)
+    learnt = [m for m in args.methods if m not in BASELINES]
+    pairs = args.hybrid or []
+    if not pairs and args.fuse is not None:  # --fuse alone: the two learnt methods, LD first
+        if len(learnt) != 2:
+            raise SemlocInputError(
+                f"--fuse without --hybrid fuses two learnt methods (LD then SD), got {learnt}"
+            )
+        pairs = [learnt]
+    hybrids = hybrid_requests(pairs, args.fuse or "eq3.6", args.w)
     args.methods += [m for h in hybrids for m in (h.ld, h.sd) if m not in args.methods]
-    # every method that is not a baseline is a checkpoint file or a zoo card / bundle:
-    # loaded (and so checked) before the output folder is made
+    # every method that is not a baseline is a checkpoint file or a zoo card / bundle (or
+    # SEGMENTER+SD): loaded (and so checked) before the output folder is made
     learnt = [m for m in args.methods if m not in BASELINES]
     checkpoints = [m for m in learnt if Path(m).is_file()]
     zoo = [m for m in learnt if m not in checkpoints]
@@ -392,7 +400,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=sorted(BASELINES),
         metavar="METHOD",
-        help=f"baselines ({', '.join(sorted(BASELINES))}), checkpoints, zoo cards or bundles",
+        help=f"baselines ({', '.join(sorted(BASELINES))}), checkpoints, zoo cards or bundles; "
+        "SEGMENTER+SD: an SD model on that segmenter's masks",
     )
     p.add_argument(
         "--segmenter", default=None, help="zoo card or bundle labelling SD models' input"
@@ -407,8 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fuse",
         choices=["eq36", "eq3.6", "linear", "adaptive"],
-        default="eq3.6",
-        help="the hybrids' rule: Eq. 3.6, linear, or a W per query (adaptive)",
+        default=None,
+        help="the hybrids' rule: Eq. 3.6 (default), linear, or a W per query (adaptive); "
+        "without --hybrid, fuses the two learnt --methods (LD first, SD second)",
     )
     p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
     p.add_argument("--seed", type=int, default=0, help="seed of the validation half")

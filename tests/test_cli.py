@@ -220,3 +220,25 @@ def test_evaluate_scores_zoo_models_as_the_library_describes_them(tiny, tmp_path
         assert methods[name]["recall@n"]["5"] == pytest.approx(expected[5])
     assert main(["evaluate", "--data", str(tiny), "--methods", sd, "--out", str(out)]) == 2
     assert "give --segmenter CARD|BUNDLE" in capsys.readouterr().err
+
+
+def test_evaluate_fuses_the_ld_and_the_segmenter_plus_sd_method_given(tiny, tmp_path, capsys):
+    ld, seg_sd = "netvlad-ld-synthtown-tiny", "deeplab-synthtown-small+netvlad-sd-synthtown-small"
+    argv = ["evaluate", "--data", str(tiny), "--split", "test", "--methods", ld]
+    out, named = tmp_path / "plus", tmp_path / "flag"
+    assert main([*argv, seg_sd, "--fuse", "linear", "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    hybrid = f"linear({ld} + {seg_sd})"  # --fuse alone pairs the two learnt methods
+    assert set(report["methods"]) == {ld, seg_sd, hybrid}
+    record = report["hybrids"][hybrid]
+    assert record["inputs"] == [ld, seg_sd] and 0.0 <= record["w_selected"] <= 1.0
+    assert record["fallback"] in (None, "ld", "sd")
+    # SEGMENTER+SD is the SD model on that segmenter's masks, as --segmenter gives them
+    sd, seg = seg_sd.split("+")[1], seg_sd.split("+")[0]
+    assert main([*argv, sd, "--segmenter", seg, "--out", str(named)]) == 0
+    by_flag = json.loads((named / "report.json").read_text())["methods"][sd]
+    assert report["methods"][seg_sd] == by_flag
+    assert main([*argv, "--fuse", "linear", "--out", str(tmp_path / "one")]) == 2
+    assert "fuses two learnt methods (LD then SD)" in capsys.readouterr().err
+    assert main([*argv, f"{seg}+{ld}", "--out", str(tmp_path / "rgb")]) == 2
+    assert "is not an SD model" in capsys.readouterr().err

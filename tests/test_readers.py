@@ -128,6 +128,20 @@ def test_read_utm_filenames_flat_and_split_layouts(tmp_path):
         read_utm_filenames(tmp_path / "nested")
 
 
+def test_read_utm_filenames_photo_folder(tmp_path):
+    db = "@0543256.96@4178906.70@10@S@037.75643@-122.50859@p@@045@@@@2019@@.jpg"
+    _img(tmp_path / "walk" / db)
+    _img(tmp_path / "walk" / "@0630084.00@4833438.00@17@T@@@@@@@@@@@.jpg")
+    assert detect_format(tmp_path / "walk") == "utm-filenames"
+    t = read_dataset(tmp_path / "walk")
+    assert t.counts() == {"walk": {"database": 2}}
+    assert tuple(t.latlon()[0]) == (37.75643, -122.50859)  # in name order, from the name
+    assert haversine(*t.latlon()[1], *CN_TOWER) < 1.0  # from its UTM fields
+    _img(tmp_path / "walk" / "IMG_0001.jpg")  # a photo without a position in its name
+    with pytest.raises(SemlocInputError, match=r"IMG_0001\.jpg: not an '@'-convention file"):
+        read_dataset(tmp_path / "walk")
+
+
 # -------------------------------------------------------------------- VPR-Bench
 @pytest.mark.parametrize(
     ("name", "count", "query0"),

@@ -330,9 +330,9 @@ def _dms(degrees: int, minutes: int, tenths_of_seconds: int) -> tuple:
     return (IFDRational(degrees), IFDRational(minutes), IFDRational(tenths_of_seconds, 10))
 
 
-def _geo_jpeg(
-    path: Path, lat: tuple, lat_ref: str, lon: tuple, lon_ref: str, tags: dict | None = None
-) -> Path:
+def gps_exif(lat: tuple, lat_ref: str, lon: tuple, lon_ref: str, tags: dict | None = None):
+    """EXIF data with a GPSInfo IFD of these DMS positions (see :func:`_dms`) and a capture time,
+    as a phone writes it (also used by tests/test_map_build.py)."""
     exif = Image.Exif()
     exif[ExifTags.IFD.GPSInfo] = {
         ExifTags.GPS.GPSLatitudeRef: lat_ref,
@@ -342,7 +342,13 @@ def _geo_jpeg(
         **(tags or {}),
     }
     exif.get_ifd(ExifTags.IFD.Exif)[ExifTags.Base.DateTimeOriginal] = "2024:05:01 09:30:00"
-    return _img(path, exif=exif)
+    return exif
+
+
+def _geo_jpeg(
+    path: Path, lat: tuple, lat_ref: str, lon: tuple, lon_ref: str, tags: dict | None = None
+) -> Path:
+    return _img(path, exif=gps_exif(lat, lat_ref, lon, lon_ref, tags))
 
 
 def test_exif_gps_positions_heading_and_time(tmp_path):

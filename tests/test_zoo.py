@@ -6,6 +6,7 @@ shipped in zoo/.
 """
 
 import json
+import re
 import shutil
 import time
 from pathlib import Path
@@ -19,7 +20,7 @@ from semloc.cli import main
 from semloc.errors import SemlocInputError
 from semloc.geo import haversine
 from semloc.zoo.bundle import bundle_digest, read_yaml, write_checksums
-from semloc.zoo.cards import REPO_ZOO, fetch, find_card, list_cards
+from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, fetch, find_card, home_dir, list_cards
 from semloc.zoo.evaluate import evaluate_model
 from semloc.zoo.export import export_checkpoint, export_network
 from semloc.zoo.localizer import Localizer, export_localizer
@@ -282,9 +283,58 @@ def test_zoo_list_json_lists_every_card(capsys):
     for entry in listed:
         assert {"name", "task", "size", "sha256", "metrics"} <= set(entry)
         folder = find_card(entry["name"]).bundle_folder()
-        assert bundle_digest(folder) == entry["sha256"]
+        assert bundle_digest(folder) == entry["sha256"] and entry["bundle"] == str(folder)
     shipped = (TINY, LOCALIZER, "deeplab-camvid")  # the bundles in zoo/bundles/
     assert sum(c["size"] for c in listed if c["name"] in shipped) < 20e6
+
+
+def test_the_cards_are_package_data_and_none_is_left_in_the_repository_zoo():
+    """One place for the cards: the package (a wheel carries them), not the top-level zoo/."""
+    assert {c.path.parent for c in list_cards()} == {CARDS_DIR}
+    stray = sorted(p.name for p in REPO_ZOO.glob("*.yaml"))
+    assert not stray, (
+        f"cards in zoo/ are not read: move {stray} to semloc/zoo/model_cards/ and prefix "
+        "their weights.path with ../../../zoo/"
+    )
+
+
+def test_semloc_home_defaults_to_the_xdg_cache(tmp_path, monkeypatch):
+    monkeypatch.delenv("SEMLOC_HOME", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert home_dir() == tmp_path / "xdg" / "semloc"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert home_dir() == tmp_path / ".cache" / "semloc"
+    monkeypatch.setenv("SEMLOC_HOME", str(tmp_path / "mine"))
+    assert home_dir() == tmp_path / "mine"
+    assert find_card(TINY).home_folder == tmp_path / "mine" / "zoo" / TINY
+
+
+def test_a_path_cards_bundle_comes_from_semloc_home_when_not_beside_the_card(
+    capsys, tmp_path, monkeypatch
+):
+    """What an installed wheel sees: the packaged card, no zoo/bundles/ beside it. The
+    error says where to place the bundle; placed there, it loads, verified by the card."""
+    home = tmp_path / "home"
+    monkeypatch.setenv("SEMLOC_HOME", str(home))
+    checkout = find_card(TINY)
+    cards = tmp_path / "cards"
+    cards.mkdir()
+    shutil.copy(checkout.path, cards)
+    monkeypatch.setenv("SEMLOC_ZOO", str(cards))
+    placed = home / "zoo" / TINY
+    needles = (f"{placed}/ ($SEMLOC_HOME/zoo/{TINY}/)", f"zoo/bundles/{TINY}")
+    _one_line_error(capsys, ["zoo", "fetch", TINY], *needles)
+    with pytest.raises(SemlocInputError, match=re.escape(needles[0])):
+        load(TINY)
+    shutil.copytree(checkout.path_folder, placed)
+    assert load(TINY).path == placed
+    assert checkout.bundle_folder() == checkout.path_folder  # beside the card comes first
+    assert fetch(TINY) == placed
+    (placed / "metrics.json").write_text("{}")  # another bundle than the card's
+    write_checksums(placed)
+    with pytest.raises(SemlocInputError, match=f"does not match {checkout.data['sha256']}"):
+        load(TINY)
 
 
 def test_the_camvid_segmenter_labels_real_street_photographs(shared_data):
@@ -311,8 +361,25 @@ def test_the_camvid_segmenter_labels_real_street_photographs(shared_data):
     assert metrics["test/images"] == len(test) and 0.5 < metrics["test/miou"] < 0.7
 
 
+def test_the_real_world_cards_give_their_corridor_recall_and_beat_the_synthtown_ld(
+    shared_data, tmp_path
+):
+    """The real-world cards' recalls are what ``semloc evaluate`` gives on the real Corridor
+    set; ImageNet features with CamVid centroids beat the SynthTown-trained LD there."""
+    ld, sd = "netvlad-ld-imagenet", "deeplab-camvid+netvlad-sd-camvid"
+    out = tmp_path / "corridor"
+    argv = ["evaluate", "--data", str(shared_data / "vpr" / "corridor"), "--methods", ld, sd]
+    assert main([*argv, "netvlad-ld-synthtown-small", "--out", str(out)]) == 0
+    methods = json.loads((out / "report.json").read_text())["methods"]
+    r1 = {m: v["recall@n"]["1"] for m, v in methods.items()}
+    for method, card in ((ld, ld), (sd, "netvlad-sd-camvid")):
+        metrics = read_yaml(find_card(card).path, "card")["metrics"]
+        assert r1[method] == pytest.approx(metrics["corridor/recall@1"], abs=1e-4)
+    assert r1[ld] > r1["netvlad-ld-synthtown-small"] + 0.1
+
+
 def test_fetch_of_a_url_fails_offline_with_one_line(capsys, tmp_path, monkeypatch):
-    monkeypatch.setenv("SEMLOC_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("SEMLOC_HOME", str(tmp_path / "home"))
     card = read_yaml(find_card(TINY).path, "card")
     card |= {"name": "big", "weights": {"url": "https://example.invalid/big.tar.gz"}}
     card["weights"]["archive_sha256"] = "0" * 64
@@ -321,17 +388,20 @@ def test_fetch_of_a_url_fails_offline_with_one_line(capsys, tmp_path, monkeypatc
     (zoo / "big.yaml").write_text(json.dumps(card))
     start = time.perf_counter()
     argv = ["zoo", "fetch", "big", "--zoo", str(zoo), "--timeout", "3"]
-    _one_line_error(capsys, argv, "https://example.invalid/big.tar.gz", "download failed")
+    needles = ("https://example.invalid/big.tar.gz", "download failed", str(tmp_path / "home"))
+    _one_line_error(capsys, argv, *needles)
     assert time.perf_counter() - start < 15
     with pytest.raises(SemlocInputError, match="semloc zoo fetch big"):
         load("big", zoo=zoo)
 
 
 def test_fetch_downloads_verifies_and_unpacks_a_url_bundle(tmp_path, monkeypatch):
+    """A card may give a path and a url: with no bundle at the path (an installed wheel),
+    the url's archive is fetched into $SEMLOC_HOME/zoo/<name>."""
     import hashlib
     import tarfile
 
-    monkeypatch.setenv("SEMLOC_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("SEMLOC_HOME", str(tmp_path / "home"))
     source = find_card(TINY).bundle_folder()
     archive = tmp_path / "tiny.tar.gz"
     with tarfile.open(archive, "w:gz") as tar:
@@ -339,13 +409,16 @@ def test_fetch_downloads_verifies_and_unpacks_a_url_bundle(tmp_path, monkeypatch
             tar.add(path, arcname=path.name)
     card = read_yaml(find_card(TINY).path, "card") | {"name": "remote"}
     card["weights"] = {
+        "path": "bundles/remote",
         "url": archive.as_uri(),
         "archive_sha256": hashlib.sha256(archive.read_bytes()).hexdigest(),
     }
     zoo = tmp_path / "zoo"
     zoo.mkdir()
     (zoo / "remote.yaml").write_text(json.dumps(card))
+    with pytest.raises(SemlocInputError, match="semloc zoo fetch remote"):
+        load("remote", zoo=zoo)
     folder = fetch("remote", zoo)
-    assert folder == tmp_path / "cache" / "remote"
+    assert folder == tmp_path / "home" / "zoo" / "remote"
     assert load("remote", zoo=zoo).descriptor_dim == 768
-    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == ["remote"]  # no leftovers
+    assert sorted(p.name for p in folder.parent.iterdir()) == ["remote"]  # no leftovers

@@ -1,7 +1,8 @@
-# Demo segmenter of the model zoo (zoo/deeplab-synthtown-small.yaml): a small DeepLabV3+
-# (MobileNetV2 encoder cut after stage5, ImageNet init; 64 decoder channels; 0.6 M
-# parameters) trained on the ground-truth labels of SynthTown `small`'s training split
-# (every traversal of the main city). Built by scripts/build_demo_zoo.py, or
+# Demo segmenter of the model zoo (card
+# semloc/zoo/model_cards/deeplab-synthtown-small.yaml): a small DeepLabV3+ (MobileNetV2
+# encoder cut after stage5, ImageNet init; 64 decoder channels; 0.6 M parameters) trained on
+# the ground-truth labels of SynthTown `small`'s training split (every traversal of the main
+# city). Built by scripts/build_demo_zoo.py, or
 #   semloc fit --config configs/zoo/deeplab-synthtown-small.yaml
 base: ../trainer/common.yaml   # seed, device, TensorBoard logger; callbacks below
 trainer:

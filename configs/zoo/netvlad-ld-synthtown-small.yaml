@@ -1,7 +1,8 @@
-# Demo LD-VL model of the model zoo (zoo/netvlad-ld-synthtown-small.yaml): NetVLAD (K = 16)
-# on MobileNetV2 cut after stage5 (96 channels, stride 16, ImageNet init), RGB input at
-# 120x160, trained on SynthTown `small`; scripts/build_demo_zoo.py then adds a 256-d PCA
-# (semloc pca) and exports it in half precision. Or by hand:
+# Demo LD-VL model of the model zoo (card
+# semloc/zoo/model_cards/netvlad-ld-synthtown-small.yaml): NetVLAD (K = 16) on MobileNetV2
+# cut after stage5 (96 channels, stride 16, ImageNet init), RGB input at 120x160, trained on
+# SynthTown `small`; scripts/build_demo_zoo.py then adds a 256-d PCA (semloc pca) and
+# exports it in half precision. Or by hand:
 #   semloc fit --config configs/zoo/netvlad-ld-synthtown-small.yaml
 base: ../trainer/zoo_retrieval.yaml   # keeps only the best epoch by val/recall@5
 trainer:

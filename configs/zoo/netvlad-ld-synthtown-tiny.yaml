@@ -1,8 +1,8 @@
-# The cheapest zoo model (zoo/netvlad-ld-synthtown-tiny.yaml), kept so that a test can
-# rebuild it from this config in seconds and check the recalls of its card
-# (tests/test_zoo.py): NetVLAD (K = 8) on MobileNetV2 cut after stage5 (ImageNet
-# init), RGB at 72x96, 8 tuples of SynthTown `tiny` (seed 0, generated when missing).
-# tiny's route is ~150 m: guard gap and TNS 10 m, positives within 5 m.
+# The cheapest zoo model (card semloc/zoo/model_cards/netvlad-ld-synthtown-tiny.yaml), kept
+# so that a test can rebuild it from this config in seconds and check the recalls of its
+# card (tests/test_zoo.py): NetVLAD (K = 8) on MobileNetV2 cut after stage5 (ImageNet init),
+# RGB at 72x96, 8 tuples of SynthTown `tiny` (seed 0, generated when missing). tiny's route
+# is ~150 m: guard gap and TNS 10 m, positives within 5 m.
 #   semloc fit --config configs/zoo/netvlad-ld-synthtown-tiny.yaml
 base: ../trainer/zoo_retrieval.yaml   # keeps only the best epoch by val/recall@5
 trainer:

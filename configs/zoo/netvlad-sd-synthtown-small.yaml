@@ -1,7 +1,8 @@
-# Demo SD-VL model of the model zoo (zoo/netvlad-sd-synthtown-small.yaml): NetVLAD (K = 16)
-# on MobileNetV2 cut after stage5 (ImageNet init), fed colour-coded segmentations at
-# 120x160: the demo segmenter's masks of SynthTown `small` (mask_dir, written by
-# scripts/build_demo_zoo.py), which then adds a 256-d PCA (semloc pca) and exports it in
+# Demo SD-VL model of the model zoo (card
+# semloc/zoo/model_cards/netvlad-sd-synthtown-small.yaml): NetVLAD (K = 16) on MobileNetV2
+# cut after stage5 (ImageNet init), fed colour-coded segmentations at 120x160: the demo
+# segmenter's masks of SynthTown `small` (mask_dir, written by scripts/build_demo_zoo.py),
+# which then adds a 256-d PCA (semloc pca) and exports it in
 # half precision. Or by hand: semloc fit --config configs/zoo/netvlad-sd-synthtown-small.yaml
 base: ../trainer/zoo_retrieval.yaml   # keeps only the best epoch by val/recall@5
 trainer:

@@ -21,11 +21,8 @@ trainer:
 
 from __future__ import annotations
 
-import os
 import signal
-import threading
-from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from functools import partial
 from pathlib import Path
 
@@ -33,10 +30,9 @@ import lightning as L
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
-from semloc.training.lightning_cli import Interrupted
+from semloc.training.lightning_cli import Interrupted, handling_stop_signals
 
 LAST = "last"
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 def last_checkpoint(trainer: L.Trainer) -> Path:
@@ -49,29 +45,6 @@ def last_checkpoint(trainer: L.Trainer) -> Path:
     folders = [cb.dirpath for cb in checkpoints if cb.dirpath]
     folder = Path(folders[0]) if folders else Path(trainer.default_root_dir) / "checkpoints"
     return folder / f"{LAST}{ModelCheckpoint.FILE_EXTENSION}"
-
-
-@contextmanager
-def _handling_signals(react: Callable[[signal.Signals], None]) -> Iterator[None]:
-    """Within the block, SIGTERM and SIGINT call ``react(signal)`` in this process and do
-    nothing in a process forked from it; the previous handlers come back after it.
-    Outside the main thread, where Python sets no handlers, nothing changes (as with
-    Lightning's own)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    owner = os.getpid()
-
-    def handler(signum: int, frame: object) -> None:
-        if os.getpid() == owner:
-            react(signal.Signals(signum))
-
-    previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for signum, old in previous.items():
-            signal.signal(signum, old)
 
 
 def _stop_after_batch(trainer: L.Trainer) -> None:
@@ -95,7 +68,7 @@ class InterruptCheckpoint(L.Callback):
         self._signals = ExitStack()
 
     def _take_signals(self, trainer: L.Trainer) -> None:
-        self._signals.enter_context(_handling_signals(partial(self._on_signal, trainer)))
+        self._signals.enter_context(handling_stop_signals(partial(self._on_signal, trainer)))
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._take_signals(trainer)  # before the train loader forks its workers

@@ -10,6 +10,8 @@ and reported as the same one-line error.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 
 import numpy as np
@@ -29,25 +31,49 @@ def _too_large(path: Path, size: tuple[int, int] | None = None) -> SemlocInputEr
     )
 
 
-def open_image(path: str | Path) -> Image.Image:
-    """The decoded image at ``path``, in its own mode, under the one size policy: refused from
-    its header above :data:`MAX_PIXELS`, and a missing or corrupt file is one line."""
-    path = Path(path)
-    if not path.is_file():
-        raise SemlocInputError(f"{path}: image file not found")
+@contextmanager
+def _reading(path: Path) -> Iterator[None]:
+    """Pillow's errors inside the block as one line naming ``path``; its decompression-bomb
+    warning is an error too."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            img = Image.open(path)  # lazy: reads the header only
-            if img.width * img.height > MAX_PIXELS:
-                img.close()
-                raise _too_large(path, img.size)
-            img.load()
+            yield
     except (Image.DecompressionBombError, Image.DecompressionBombWarning):
         raise _too_large(path) from None
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise SemlocInputError(f"{path}: corrupt or unreadable image ({exc})") from None
+
+
+def _opened(path: Path) -> Image.Image:
+    """The image at ``path`` opened lazily (its header read, no pixel decoded), refused above
+    :data:`MAX_PIXELS`."""
+    if not path.is_file():
+        raise SemlocInputError(f"{path}: image file not found")
+    with _reading(path):
+        img = Image.open(path)
+    if img.width * img.height > MAX_PIXELS:
+        img.close()
+        raise _too_large(path, img.size)
     return img
+
+
+def open_image(path: str | Path) -> Image.Image:
+    """The decoded image at ``path``, in its own mode, under the one size policy: refused from
+    its header above :data:`MAX_PIXELS`, and a missing or corrupt file is one line."""
+    path = Path(path)
+    img = _opened(path)
+    with _reading(path):
+        img.load()
+    return img
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """``(width, height)`` of the image at ``path`` from its header alone, under the same
+    policy as :func:`open_image`: a cheap check that a file is an image semloc will read
+    (a truncated body is only found by decoding it)."""
+    with _opened(Path(path)) as img:
+        return img.size
 
 
 def load_rgb(path: str | Path) -> np.ndarray:

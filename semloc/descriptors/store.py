@@ -283,6 +283,15 @@ class DescriptorStore:
         return _identity(self.meta) == _identity(expected)
 
 
+def is_complete_store(path: str | os.PathLike, dim: int, meta: dict[str, Any]) -> bool:
+    """True when a complete, readable store of exactly these rows, this model and this
+    metadata is at ``path`` (a writer with the same arguments has nothing left to do)."""
+    try:
+        return DescriptorStore.open(path).matches(dim, meta)
+    except SemlocInputError:
+        return False
+
+
 def _read_sidecar(json_path: Path) -> dict[str, Any]:
     return read_json_sidecar(json_path, "descriptor store sidecar", tuple(SIDECAR_KEYS))
 

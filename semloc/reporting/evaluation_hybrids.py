@@ -111,7 +111,8 @@ def add_hybrids(
     radius_m: float,
 ) -> dict[str, dict[str, Any]]:
     """Add each requested hybrid's lists to ``ranked`` (every evaluated query) and return
-    its record: inputs, rule, W, where W was chosen, validation Recall@1s, fallback."""
+    its record: inputs, rule, ``w_selected`` (the W chosen, or given), where W was chosen,
+    validation Recall@1s, and the ``fallback`` input taken instead of fusing (or None)."""
     records = {}
     for request in requests:
         for method in (request.ld, request.sd):
@@ -131,9 +132,11 @@ def add_hybrids(
         )
         k = min(FUSED_K, ranked[request.ld].indices.shape[1])
         ranked[request.name] = choice.apply(ranked[request.ld], ranked[request.sd], k)
+        chosen = choice.to_dict()
         records[request.name] = {
             "inputs": [request.ld, request.sd],
-            **choice.to_dict(),
+            "w_selected": chosen.pop("w"),
+            **chosen,
             "w_given": request.w is not None,
             "validation_queries": f"{len(validation.queries)} from {validation.source}",
         }
@@ -165,7 +168,7 @@ def hybrids_markdown(records: Mapping[str, Mapping[str, Any]]) -> str:
     for name, r in records.items():
         v = r["validation"]
         used = "fused" if r["fallback"] is None else f"{r['fallback'].upper()} input alone"
-        w = f"{r['w']:g}" + (" (given)" if r["w_given"] else "")
+        w = f"{r['w_selected']:g}" + (" (given)" if r["w_given"] else "")
         lines.append(
             f"| {name} | {r['rule']} | {w} | {r['validation_queries']} | {v['recall@1']:.3f} "
             f"| {v['ld_recall@1']:.3f} | {v['sd_recall@1']:.3f} | {used} |"
@@ -183,6 +186,6 @@ def w_ablation_plots(records: Mapping[str, Mapping[str, Any]], out: Path) -> dic
         if len(record["curve"]) > 1:
             target = out / f"w_ablation_{i}.png"
             curve = {float(w): c for w, c in record["curve"].items()}
-            plot_w_ablation(curve, target, chosen_w=record["w"])
+            plot_w_ablation(curve, target, chosen_w=record["w_selected"])
             images[f"W ablation of {name} (validation queries)"] = target
     return images

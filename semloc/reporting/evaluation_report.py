@@ -118,9 +118,9 @@ def evaluate_and_report(
     if table.has_labels():
         images = {p.stem: p for p in save_contact_sheets(table, out / "contact_sheets")}
     sections = [comparisons_markdown(comparisons)] if comparisons else []
-    extra: dict = {"comparisons": comparisons}
+    extra: dict = {"comparisons": comparisons, "scored_queries": len(queries)}
     if records:
         sections.insert(0, hybrids_markdown(records))
-        extra |= {"hybrids": records, "scored_queries": len(queries)}
+        extra["hybrids"] = records
         images |= w_ablation_plots(records, out)
     return write_report(results, out, title=title, images=images, sections=sections, extra=extra)

@@ -36,8 +36,8 @@ from torch.utils.data import DataLoader, Subset
 from semloc.data.datamodule import GeoDataModule
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
-from semloc.errors import SemlocInputError, require_file
+from semloc.descriptors.store import DescriptorStoreWriter, is_complete_store, store_files
+from semloc.errors import require_file
 from semloc.models.checkpoint import read_checkpoint
 from semloc.models.inference import Precision, batch_runner, inference_mode, inference_network
 from semloc.retrieval.evaluation import TableDescriber
@@ -146,14 +146,6 @@ def _embed_into(
         progress.advance(task, len(descriptors))
 
 
-def _is_current(path: Path, dim: int, meta: dict[str, Any]) -> bool:
-    """True when a complete, readable store of exactly these rows and this model exists."""
-    try:
-        return DescriptorStore.open(path).matches(dim, meta)
-    except SemlocInputError:
-        return False
-
-
 def _extract_one(
     run: Callable[[Tensor], Tensor],
     dim: int,
@@ -167,7 +159,7 @@ def _extract_one(
     name = table.traversals[0]
     npy_path, _ = store_files(out / name)
     meta = {**meta, "traversal": name, "paths": table.paths()}
-    if _is_current(npy_path, dim, meta):
+    if is_complete_store(npy_path, dim, meta):
         return npy_path
     dataset = datamodule.dataset(table)
     with DescriptorStoreWriter(out / name, len(table), dim, meta, resume=True) as writer:

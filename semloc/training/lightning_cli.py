@@ -22,9 +22,12 @@ saves a resumable ``last.ckpt`` and raises :class:`Interrupted` (exit code 143 /
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +37,7 @@ from semloc.errors import SemlocInputError
 
 LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 BASE_KEY = "base"
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 _CONFIG_OPTIONS = ("-c", "--config")
 
 
@@ -52,6 +56,29 @@ class Interrupted(BaseException):
         self.saved = saved
         resume = f" (saved {saved} to resume from)" if saved else ""
         super().__init__(f"stopped by {self.signal.name}{resume}")
+
+
+@contextmanager
+def handling_stop_signals(react: Callable[[signal.Signals], None]) -> Iterator[None]:
+    """Within the block, SIGTERM and SIGINT call ``react(signal)`` in this process and do
+    nothing in a process forked from it; the previous handlers come back after it.
+    Outside the main thread, where Python sets no handlers, nothing changes (as with
+    Lightning's own)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    owner = os.getpid()
+
+    def handler(signum: int, frame: object) -> None:
+        if os.getpid() == owner:
+            react(signal.Signals(signum))
+
+    previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 class _QuotedDumper(yaml.SafeDumper):

@@ -10,7 +10,8 @@
   the localizer;
 - :func:`export_checkpoint`, :func:`export_network` (``semloc.zoo.export``) and
   :func:`export_localizer` (``semloc.zoo.localizer``) write bundles;
-- ``semloc.zoo.cards``: the model cards of ``zoo/``.
+- ``semloc.zoo.cards``: the model cards (package data, ``semloc/zoo/model_cards/``) and
+  where their bundles are (``zoo/bundles/`` of a checkout, ``$SEMLOC_HOME/zoo/``).
 
 Names are imported on first use, so that ``import semloc.zoo`` (and the CLI) stays light.
 """

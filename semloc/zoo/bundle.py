@@ -149,6 +149,16 @@ def bundle_size(folder: str | os.PathLike) -> int:
     return sum((folder / name).stat().st_size for name in [*read_checksums(folder), SUMS_FILE])
 
 
+def check_bundle_target(target: Path) -> None:
+    """Refuse ``target`` as a bundle's folder when it exists and is neither a bundle nor an
+    empty folder (what :func:`writing_bundle` checks; a long build checks it first too)."""
+    foreign = target.exists() and not (target / SUMS_FILE).is_file()
+    if foreign and (not target.is_dir() or any(target.iterdir())):
+        raise SemlocInputError(
+            f"{target}: exists and is not a zoo bundle; choose a new or empty folder"
+        )
+
+
 @contextmanager
 def writing_bundle(target: str | os.PathLike) -> Iterator[Path]:
     """Yield an empty temporary folder; on success checksum it and rename it to ``target``.
@@ -157,11 +167,7 @@ def writing_bundle(target: str | os.PathLike) -> Iterator[Path]:
     refused, so an export never deletes something that is not a bundle.
     """
     target = Path(target)
-    foreign = target.exists() and not (target / SUMS_FILE).is_file()
-    if foreign and (not target.is_dir() or any(target.iterdir())):
-        raise SemlocInputError(
-            f"{target}: exists and is not a zoo bundle; choose a new or empty folder"
-        )
+    check_bundle_target(target)
     with atomic_dir(target) as tmp:
         yield tmp
         write_checksums(tmp)

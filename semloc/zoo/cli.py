@@ -1,4 +1,4 @@
-"""``semloc export``, ``semloc localize``, ``semloc serve`` and ``semloc zoo list|info|fetch``.
+"""``semloc export``, ``localize``, ``serve``, ``map build`` and ``zoo list|info|fetch``.
 
 :func:`add_zoo_commands` adds them to the ``semloc`` parser; handlers import the heavy
 modules (torch, faiss, aiohttp) only when they run. Errors are :class:`SemlocInputError`,
@@ -45,9 +45,34 @@ def _cmd_export(args: argparse.Namespace) -> None:
         out = export_checkpoint(
             args.ckpt, args.out, name=args.name, dtype=args.dtype, onnx=args.onnx
         )
+    _print_bundle(out)
+
+
+def _print_bundle(out: Path) -> None:
     from semloc.zoo.bundle import bundle_digest, bundle_size
 
     print(f"bundle {out} ({bundle_size(out) / 1e6:.2f} MB, sha256 {bundle_digest(out)})")
+
+
+def _cmd_map_build(args: argparse.Namespace) -> None:
+    from semloc.zoo.mapbuild import build_map
+
+    built = build_map(
+        args.out,
+        ld=args.ld,
+        sd=args.sd,
+        segmenter=args.segmenter,
+        images=args.images,
+        data=args.data,
+        format=args.format,
+        w=args.w,
+        k=args.k,
+        fit_centroids=args.fit_centroids,
+        name=args.name,
+    )
+    for line in built.summary():
+        print(line)
+    _print_bundle(built.path)
 
 
 def _print_table(name: str, result) -> None:
@@ -104,7 +129,7 @@ def _cmd_zoo_list(args: argparse.Namespace) -> None:
     for col in ("name", "task", "size", "where", "sha256"):
         view.add_column(col)
     for c in cards:
-        where = c["weights"].get("path") or c["weights"].get("url")
+        where = c["bundle"] or c["weights"].get("url") or "missing (see semloc zoo fetch)"
         view.add_row(c["name"], c["task"], f"{c['size'] / 1e6:.2f} MB", where, c["sha256"][:16])
     Console().print(view)
 
@@ -121,9 +146,37 @@ def _cmd_zoo_fetch(args: argparse.Namespace) -> None:
     print(fetch(args.name, args.zoo, timeout=args.timeout))
 
 
+def _add_map_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
+    """``semloc map build``: a localizer bundle from geo-tagged images, without training."""
+    group = sub.add_parser("map", help="prior maps from your own geo-tagged images")
+    msub = group.add_subparsers(dest="map_command", required=True, parser_class=parser_class)
+    p = msub.add_parser("build", help="a localizer bundle from geo-tagged images (no training)")
+    images = p.add_mutually_exclusive_group(required=True)
+    images.add_argument(
+        "--images", help="photo folder: positions from a CSV in it, '@'-named files or EXIF GPS"
+    )
+    images.add_argument("--data", help="a dataset of any reader: its database rows are the map")
+    p.add_argument("--format", default=None, help="--data: its reader (default: detected)")
+    p.add_argument("--ld", required=True, help="LD (RGB NetVLAD) card or bundle")
+    p.add_argument("--sd", required=True, help="SD (segmentation NetVLAD) card or bundle")
+    p.add_argument("--segmenter", required=True, help="segmentation card or bundle")
+    p.add_argument("--out", required=True, help="bundle folder (replaced if it is a bundle)")
+    p.add_argument("--w", type="fraction", default=None, help="Eq. 3.6 W (default 0.1, thesis)")
+    p.add_argument(
+        "--k", type="positive_int", default=10, help="fused list length (< the map's images)"
+    )
+    p.add_argument(
+        "--fit-centroids",
+        action="store_true",
+        help="refit the NetVLAD centroids on the map (K lowered to what it supports)",
+    )
+    p.add_argument("--name", default=None, help="bundle name (default: the folder name)")
+    p.set_defaults(func=_cmd_map_build)
+
+
 def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
-    """Add ``export``, ``localize``, ``serve`` and ``zoo list|info|fetch`` to the subparsers
-    ``sub``.
+    """Add ``export``, ``localize``, ``serve``, ``map build`` and ``zoo list|info|fetch`` to
+    the subparsers ``sub``.
 
     Numeric options name their argument type (``type="positive_int"``): ``semloc.cli``
     registers these range-checked types with its parsers (a lower layer cannot import it)."""
@@ -170,7 +223,9 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     )
     p.set_defaults(func=_cmd_serve)
 
-    zoo = sub.add_parser("zoo", help="the model cards of zoo/")
+    _add_map_commands(sub, parser_class)
+
+    zoo = sub.add_parser("zoo", help="the model zoo: cards and their bundles")
     zsub = zoo.add_subparsers(dest="zoo_command", required=True, parser_class=parser_class)
     p = zsub.add_parser("list", help="name, task, size, sha256 and metrics of every card")
     p.add_argument("--json", action="store_true")
@@ -178,11 +233,15 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     p = zsub.add_parser("info", help="print a model card")
     p.add_argument("name")
     p.set_defaults(func=_cmd_zoo_info)
-    p = zsub.add_parser("fetch", help="download (URL cards) and verify a model's bundle")
+    p = zsub.add_parser("fetch", help="verify a model's bundle; download URL cards' bundles")
     p.add_argument("name")
     p.add_argument(
         "--timeout", type="positive_float", default=10.0, help="network timeout in seconds"
     )
     p.set_defaults(func=_cmd_zoo_fetch)
     for p in zsub.choices.values():
-        p.add_argument("--zoo", default=None, help="cards folder (default: $SEMLOC_ZOO or zoo/)")
+        p.add_argument(
+            "--zoo",
+            default=None,
+            help="cards folder (default: $SEMLOC_ZOO, else the packaged cards)",
+        )

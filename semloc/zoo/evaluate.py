@@ -68,20 +68,26 @@ def zoo_describers(
     """A :data:`~semloc.retrieval.evaluation.TableDescriber` per zoo card or bundle folder
     of ``names``, for ``semloc evaluate``: an RGB model (LD-VL, or a segmentation bundle's
     Eq. 3.1 descriptor) describes the table's photographs; an SD model describes the
-    colour-coded masks that ``segmenter`` (a card or bundle, required then) predicts for
-    them (:func:`~semloc.zoo.semantic.describe_semantic`). Images are read
+    colour-coded masks that a segmenter predicts for them: the one a name
+    ``SEGMENTER+SD`` gives, else ``segmenter`` (a card or bundle, required then;
+    :func:`~semloc.zoo.semantic.describe_semantic`). Images are read
     :data:`~semloc.zoo.semantic.BATCH_SIZE` at a time, with each model's own preprocessing.
     """
     labeller = None if segmenter is None else load(segmenter)
     describers: dict[str, TableDescriber] = {}
     for name in names:
-        model = load(name)
+        own_labeller, model_name = _segmenter_and_model(name)
+        model = load(model_name)
         if model.modality == "segmentation":
-            if labeller is None:
+            masks_by = own_labeller or labeller
+            if masks_by is None:
                 raise SemlocInputError(
-                    f"{name}: an SD model describes segmentations: give --segmenter CARD|BUNDLE"
+                    f"{name}: an SD model describes segmentations: give --segmenter CARD|BUNDLE "
+                    f"or the method SEGMENTER+{name}"
                 )
-            describers[name] = _semantic_describer(labeller, model)
+            describers[name] = _semantic_describer(masks_by, model)
+        elif own_labeller is not None:
+            raise SemlocInputError(f"{name}: {model_name} is not an SD model (input.modality)")
         elif model.modality == "rgb":
             describers[name] = _rgb_describer(model)
         else:
@@ -89,6 +95,15 @@ def zoo_describers(
                 f"{name}: input.modality: expected rgb or segmentation, got {model.modality}"
             )
     return describers
+
+
+def _segmenter_and_model(name: str) -> tuple[ZooModel | None, str]:
+    """``SEGMENTER+SD`` -> (the loaded segmenter, ``SD``); any other name -> (None, name).
+    A bundle folder whose path holds a ``+`` is taken as a folder."""
+    if "+" not in name or Path(name).is_dir():
+        return None, name
+    segmenter, model = name.split("+", 1)
+    return load(segmenter), model
 
 
 def checkpoint_describers(

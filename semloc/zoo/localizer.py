@@ -13,7 +13,10 @@ both methods (the same lists ``W`` was chosen on) as the reference population: e
 query is fused together with them and its own row is kept. A query's result therefore
 never depends on the other images localized in the same call. Many images are read,
 described and searched :data:`BATCH_SIZE` at a time, so memory does not grow with their
-number.
+number. A bundle built from images alone (``semloc map build``, :mod:`semloc.zoo.mapbuild`)
+has no queries: its reference population is a sample of map images, each searched with
+itself excluded (``fusion.reference_queries`` says which), and its ``metrics.json`` holds
+no recall.
 
 Layout of a localizer bundle (written atomically)::
 
@@ -23,8 +26,9 @@ Layout of a localizer bundle (written atomically)::
     map/<method>.npy/.json        database descriptor stores (ld, sd, fused)
     map/<method>-index/           faiss indexes of those stores
     map/thumbnails.jpg            small copies of the map images, for --viz
-    fusion_reference.npz          validation top-K lists (decision-level fusion)
+    fusion_reference.npz          reference top-K lists (decision-level fusion)
     metrics.json                  recall of LD, SD and the hybrid on the test queries
+                                  (map build: map counts and timings, "queries": 0)
     SHA256SUMS
 """
 
@@ -381,21 +385,26 @@ def _describe_table(models: dict[str, ZooModel], table: GeoImageTable) -> dict[s
     )
 
 
+def map_store_meta(model: ZooModel, table: GeoImageTable) -> dict[str, Any]:
+    """The sidecar fields of a store of ``model``'s descriptors of ``table``'s rows: what
+    :class:`Localizer.load` checks an index against (model name and weights hash)."""
+    return {
+        "model_id": model.name,
+        "model_hash": model.weights_sha256,
+        "modality": model.modality,
+        "traversal": table.traversals,
+        "paths": table.paths(),
+        "normalisation": model.spec["descriptor"].get("normalisation", "none"),
+    }
+
+
 def _write_map(
     tmp: Path, models: dict[str, ZooModel], table: GeoImageTable, descriptors: dict[str, np.ndarray]
 ) -> dict[str, str]:
     """Stores and flat indexes of the map descriptors; returns ``method -> index folder``."""
     indexes = {}
     for name, vectors in descriptors.items():
-        model = models["fusion" if name == "fused" else name]
-        meta = {
-            "model_id": model.name,
-            "model_hash": model.weights_sha256,
-            "modality": model.modality,
-            "traversal": table.traversals,
-            "paths": table.paths(),
-            "normalisation": model.spec["descriptor"].get("normalisation", "none"),
-        }
+        meta = map_store_meta(models["fusion" if name == "fused" else name], table)
         with DescriptorStoreWriter(tmp / "map" / name, len(vectors), vectors.shape[1], meta) as w:
             w.write(vectors)
         build_index(DescriptorStore.open(tmp / "map" / name)).save(tmp / "map" / f"{name}-index")
@@ -417,6 +426,77 @@ def _write_thumbnails(table: GeoImageTable, target: Path, height: int) -> list[i
         atlas.paste(thumb, (c * size[1], r * size[0]))
     write_with_atomic(target, lambda p: atlas.save(p, quality=85))
     return list(size)
+
+
+def write_prior_map(
+    tmp: Path,
+    models: dict[str, ZooModel],
+    database: GeoImageTable,
+    descriptors: dict[str, np.ndarray],
+    thumbnail_height: int,
+) -> dict[str, Any]:
+    """The prior map part of a bundle being written in ``tmp``: the model bundles copied to
+    ``models/<role>/``, the map's descriptor stores, flat indexes, manifest and thumbnails;
+    returns the ``map`` section of ``localizer.yaml``."""
+    for role, model in models.items():
+        shutil.copytree(model.path, tmp / "models" / role)
+    indexes = _write_map(tmp, models, database, descriptors)
+    database.save(tmp / "map" / "manifest.csv")
+    thumb_size = _write_thumbnails(database, tmp / "map" / "thumbnails.jpg", thumbnail_height)
+    return {
+        "table": "map/manifest.csv",
+        "traversals": database.traversals,
+        "count": len(database),
+        "indexes": indexes,
+        "thumbnails": {"file": "map/thumbnails.jpg", "size": thumb_size},
+    }
+
+
+def localizer_spec(
+    name: str,
+    models: dict[str, ZooModel],
+    fusion: dict[str, Any],
+    map_section: dict[str, Any],
+    source: dict[str, Any],
+) -> dict[str, Any]:
+    """The ``localizer.yaml`` of a bundle whose models lie in ``models/<role>/``."""
+    return {
+        "format": LOCALIZER_FORMAT,
+        "name": name,
+        "models": {role: f"models/{role}" for role in models},
+        "fusion": fusion,
+        "map": map_section,
+        "source": source,
+        "created_with": f"semloc {__version__}",
+    }
+
+
+def decision_fusion(w: float, k: int, reference_queries: str) -> dict[str, Any]:
+    """The ``fusion`` section of an Eq. 3.6 bundle whose reference population (the top-``k``
+    lists of ``reference_queries``, described in words) is in :data:`REFERENCE_FILE`."""
+    return {
+        "method": "decision",
+        "w": float(w),
+        "k": k,
+        "reference": REFERENCE_FILE,
+        "reference_queries": reference_queries,
+    }
+
+
+def save_reference(tmp: Path, found: dict[str, SearchResult]) -> None:
+    """Write the reference population (the LD and SD top-``K`` lists) of a bundle in ``tmp``."""
+    parts = ("indices", "distances")
+    arrays = {f"{m}_{part}": getattr(found[m], part) for m in METHODS for part in parts}
+    np.savez(tmp / REFERENCE_FILE, **arrays)
+
+
+def bundle_localizer(
+    tmp: Path, spec: dict[str, Any], models: dict[str, ZooModel], database: GeoImageTable
+) -> Localizer:
+    """A :class:`Localizer` over the bundle being written in ``tmp`` (its indexes loaded
+    back), without a reference population yet."""
+    indexes = {m: DescriptorIndex.load(tmp / rel) for m, rel in spec["map"]["indexes"].items()}
+    return Localizer(tmp, spec, models, indexes, database, None)
 
 
 def _test_metrics(
@@ -477,29 +557,13 @@ def export_localizer(
     val, test = (table.select(role="query", split=s) for s in ("val", "test"))
     out = Path(out)
     with writing_bundle(out) as tmp:
-        for role, model in models.items():
-            shutil.copytree(model.path, tmp / "models" / role)
-        map_descriptors = _describe_table(models, database)
-        indexes = _write_map(tmp, models, database, map_descriptors)
-        database.save(tmp / "map" / "manifest.csv")
-        thumb_size = _write_thumbnails(database, tmp / "map" / "thumbnails.jpg", thumbnail_height)
-        spec: dict[str, Any] = {
-            "format": LOCALIZER_FORMAT,
-            "name": name or out.name,
-            "models": {role: f"models/{role}" for role in models},
-            "fusion": {"method": "feature", "k": k},
-            "map": {
-                "table": "map/manifest.csv",
-                "traversals": database.traversals,
-                "count": len(database),
-                "indexes": indexes,
-                "thumbnails": {"file": "map/thumbnails.jpg", "size": thumb_size},
-            },
-            "source": {"data": str(data), "split": "as the LD model's training"},
-            "created_with": f"semloc {__version__}",
-        }
-        loaded = {m: DescriptorIndex.load(tmp / rel) for m, rel in indexes.items()}
-        localizer = Localizer(tmp, spec, models, loaded, database, None)
+        map_section = write_prior_map(
+            tmp, models, database, _describe_table(models, database), thumbnail_height
+        )
+        source = {"data": str(data), "split": "as the LD model's training"}
+        fusion = {"method": "feature", "k": k}
+        spec = localizer_spec(name or out.name, models, fusion, map_section, source)
+        localizer = bundle_localizer(tmp, spec, models, database)
         if fusion_model is None:
             val_found = localizer.search(_describe_table(models, val))
             adaptive = None
@@ -508,16 +572,8 @@ def export_localizer(
                 w, adaptive = weights.fixed_w, weights.to_dict()
             elif w is None:
                 w, _ = select_w(val_found["sd"], val_found["ld"], val, database)
-            parts = ("indices", "distances")
-            arrays = {f"{m}_{part}": getattr(val_found[m], part) for m in METHODS for part in parts}
-            np.savez(tmp / REFERENCE_FILE, **arrays)
-            spec["fusion"] = {
-                "method": "decision",
-                "w": float(w),
-                "k": k,
-                "reference": REFERENCE_FILE,
-                "reference_queries": f"{len(val)} validation queries",
-            }
+            save_reference(tmp, val_found)
+            spec["fusion"] = decision_fusion(w, k, f"{len(val)} validation queries")
             if adaptive is not None:
                 spec["fusion"] |= {"rule": "adaptive", "adaptive": adaptive}
             localizer.adaptive = _adaptive_rule(spec["fusion"], str(tmp / LOCALIZER_FILE))

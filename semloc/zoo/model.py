@@ -310,7 +310,7 @@ def load_model_bundle(folder: str | os.PathLike, verify: bool = True) -> ZooMode
 
 def load(name_or_path: str | os.PathLike, zoo: str | os.PathLike | None = None) -> ZooModel:
     """A zoo model, ready for inference: a bundle folder, or the name of a card in ``zoo``
-    (default: the repository's ``zoo/``, see :mod:`semloc.zoo.cards`).
+    (default: the packaged cards; its bundle found as :mod:`semloc.zoo.cards` says).
 
     Checksums are verified before anything is read; a changed or truncated file is
     refused with a :class:`~semloc.errors.SemlocInputError` naming it.

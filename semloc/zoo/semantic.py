@@ -29,17 +29,21 @@ def describe_semantic_batch(
 ) -> np.ndarray:
     """``(B, D)`` float32 SD descriptors of one batch of RGB images, read all at once (see
     :func:`describe_semantic`, which cuts many images into such batches)."""
-    if not isinstance(segmenter, SegmentationModel):
-        raise SemlocInputError(f"{segmenter.path}: not a segmentation bundle")
     if sd_model.modality != "segmentation":
         raise SemlocInputError(
             f"{sd_model.path}: input.modality: expected segmentation (an SD model), "
             f"got {sd_model.modality}"
         )
-    # one (H, W, 3) colour-coded mask per image, each at its image's size: a list, not a
-    # (B, H, W) stack, which the SD model's preprocessing would refuse
-    masks = [colorize(labels) for labels in segmenter.segment(images)]
-    return sd_model.describe(masks).numpy()
+    return sd_model.describe(colour_coded_masks(segmenter, images)).numpy()
+
+
+def colour_coded_masks(segmenter: ZooModel, images: ImageInput) -> list[np.ndarray]:
+    """One ``(H, W, 3)`` uint8 CamVid-coloured mask per RGB image, each at its image's size
+    (a list, not a ``(B, H, W)`` stack, which an SD model's preprocessing would refuse):
+    what an SD model sees of a batch of photographs."""
+    if not isinstance(segmenter, SegmentationModel):
+        raise SemlocInputError(f"{segmenter.path}: not a segmentation bundle")
+    return [colorize(labels) for labels in segmenter.segment(images)]
 
 
 def describe_semantic(

@@ -21,7 +21,11 @@ from semloc.data.readers.paired_folders import read_paired_folders
 from semloc.data.readers.pittsburgh import MAT_NAME, netvlad_mats, read_pittsburgh
 from semloc.data.readers.robotcar_seasons import read_robotcar_seasons
 from semloc.data.readers.synthtown import read_synthtown
-from semloc.data.readers.utm_filenames import read_utm_filenames, utm_filename_fields
+from semloc.data.readers.utm_filenames import (
+    has_utm_names,
+    read_utm_filenames,
+    utm_filename_fields,
+)
 from semloc.data.readers.vprbench import read_vprbench
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
@@ -71,7 +75,8 @@ def detect_format(path: str | Path) -> str:
     ``train_labels/``) -> camvid; ``train_val/<city>/`` or ``<city>/`` or one city's
     ``database|query/postprocessed.csv`` -> msls; ``Dataframes/`` + ``Images/`` ->
     gsv-cities; ``pitts*.mat`` / ``tokyo*.mat`` in it or in ``datasets/`` -> pittsburgh;
-    images whose first (by name) has EXIF GPS tags -> exif-gps.
+    images whose first (by name) has an ``@``-convention name -> utm-filenames (a photo
+    folder), or else EXIF GPS tags -> exif-gps.
     """
     path = Path(path)
     if path.is_file():
@@ -114,6 +119,8 @@ def detect_format(path: str | Path) -> str:
         return "gsv-cities"
     if netvlad_mats(path):
         return "pittsburgh"
+    if has_utm_names(path):
+        return "utm-filenames"
     if _has_exif_gps(path):
         return "exif-gps"
     raise SemlocInputError(

@@ -17,7 +17,9 @@ from the UTM fields (:func:`semloc.geo.utm_to_wgs84`).
 
 Layouts: ``<root>/database`` + ``<root>/queries``, or the downloader's
 ``<root>/images/<split>/database`` + ``.../queries`` (``split`` = train | val | test,
-which then fills the table's ``split`` column). Images are searched recursively.
+which then fills the table's ``split`` column); images are searched recursively. Or a
+photo folder: ``<root>/@...@.jpg`` directly (no such subfolders, the first image by name
+``@``-named), one traversal named after the folder, every image a ``database`` row.
 """
 
 from __future__ import annotations
@@ -109,15 +111,28 @@ def fields_latlon(fields: dict, name: str) -> tuple[float, float]:
     return float(lat), float(lon)
 
 
-def _role_folders(root: Path, split: str) -> tuple[Path, str]:
+def has_utm_names(folder: Path) -> bool:
+    """True when the first image directly in ``folder`` (by name) has an ``@``-convention name."""
+    images = sorted(p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+    try:
+        return bool(images) and bool(utm_filename_fields(images[0]))
+    except SemlocInputError:
+        return False
+
+
+def _role_folders(root: Path, split: str) -> tuple[Path, str, dict[str, str]]:
+    """``(base folder, split value, {image subfolder: role})`` of the dataset at ``root``."""
     flat = root / "database"
     if flat.is_dir() and (root / "queries").is_dir():
-        return root, ""
+        return root, "", ROLE_FOLDERS
     nested = root / "images" / split
     if (nested / "database").is_dir() and (nested / "queries").is_dir():
-        return nested, split
+        return nested, split, ROLE_FOLDERS
+    if has_utm_names(root):
+        return root, "", {"": "database"}
     raise SemlocInputError(
-        f"{root}: expected 'database/' and 'queries/' folders in it or in images/{split}/"
+        f"{root}: expected 'database/' and 'queries/' folders in it or in images/{split}/, "
+        "or '@'-named images directly in it"
     )
 
 
@@ -125,20 +140,21 @@ def read_utm_filenames(root: str | Path, split: str = "test") -> GeoImageTable:
     """Read a ``database/`` + ``queries/`` dataset whose image names carry their position.
 
     ``split`` picks ``images/<split>/`` in the downloader layout (ignored for the flat
-    layout). Traversals are named ``database`` and ``queries``; ``frame`` is the index
-    in the sorted file list; ``heading`` and ``timestamp`` are taken from the name.
+    layout). Traversals are named ``database`` and ``queries`` (a photo folder: after the
+    folder); ``frame`` is the index in the sorted file list; ``heading`` and ``timestamp``
+    are taken from the name.
     """
     root = require_dataset_dir(root)
-    base, split_value = _role_folders(root, split)
+    base, split_value, folders = _role_folders(root, split)
     records = []
-    for folder, role in ROLE_FOLDERS.items():
-        for frame, path in enumerate(list_images(base / folder, recursive=True)):
+    for folder, role in folders.items():
+        for frame, path in enumerate(list_images(base / folder, recursive=bool(folder))):
             fields = utm_filename_fields(path.name)
             lat, lon = fields_latlon(fields, path.name)
             records.append(
                 {
                     "path": relative_posix(path, root),
-                    "traversal": folder,
+                    "traversal": folder or root.name,
                     "role": role,
                     "lat": lat,
                     "lon": lon,

@@ -84,7 +84,7 @@ metrics:
   val/miou: 0.396242
   val/pixel_acc: 0.92123
 weights:
-  path: bundles/localizer-synthtown-small/models/segmentation
+  path: ../../../zoo/bundles/localizer-synthtown-small/models/segmentation
   format: semloc zoo bundle, float16 weights
 sha256: 759ea6644e1e517a1750f53adc57605521a67bcd390107cc7670d1387b307ae9
 size: 1361608

@@ -81,7 +81,7 @@ metrics:
   test/recall@10: 1.0
   test/top1_recall@25m: 0.970588
 weights:
-  path: bundles/netvlad-ld-synthtown-tiny
+  path: ../../../zoo/bundles/netvlad-ld-synthtown-tiny
   format: semloc zoo bundle, float16 weights
 sha256: 7b4a910fe95a6250b755d2554a625330f0bd17b92978daf520ece21d8db25a05
 size: 1211949

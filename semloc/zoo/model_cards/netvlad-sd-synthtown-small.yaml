@@ -68,7 +68,7 @@ metrics:
   test/recall@10: 0.994624
   test/top1_recall@25m: 0.962366
 weights:
-  path: bundles/localizer-synthtown-small/models/sd
+  path: ../../../zoo/bundles/localizer-synthtown-small/models/sd
   format: semloc zoo bundle, float16 weights
 sha256: abc28df490fd34e6bda8a534832162fd1562e623b23bb2d714dcd425f9e7129b
 size: 2008502

@@ -89,8 +89,16 @@ metrics:
   test/iou/Pedestrian: 0.3368
   test/iou/Bicyclist: 0.2771
   test/images: 233
+  sped/recall@1: 0.0725
+  sped/recall@5: 0.1269
+  sped/recall@10: 0.1713
+  sped/queries: 607
+  corridor/recall@1: 0.1712
+  corridor/recall@5: 0.4144
+  corridor/recall@10: 0.6126
+  corridor/queries: 111
 weights:
-  path: bundles/deeplab-camvid
+  path: ../../../zoo/bundles/deeplab-camvid
   format: semloc zoo bundle, float16 weights
 sha256: fbe04852d68f6cf548966d1bf2eb8b4fe96eaea690665897edcb7400573a86b7
 size: 9034740

@@ -33,7 +33,7 @@ metrics:
   test/sd/recall@5: 0.9785
   test/sd/recall@10: 0.9892
 weights:
-  path: bundles/localizer-synthtown-small
+  path: ../../../zoo/bundles/localizer-synthtown-small
   format: semloc zoo bundle, float16 weights
 sha256: d3b8f84348c2f7712b8e7ee2ae3817ae46f65ad704e0a293813aa438ddcb6861
 size: 7663059

@@ -69,7 +69,7 @@ metrics:
   test/recall@10: 0.997312
   test/top1_recall@25m: 0.954301
 weights:
-  path: bundles/localizer-synthtown-small/models/ld
+  path: ../../../zoo/bundles/localizer-synthtown-small/models/ld
   format: semloc zoo bundle, float16 weights
 sha256: 00f0072439e89448a30ed29f85781471f0a21dee83341e9cf8103042a2a669b7
 size: 2008469
