@@ -230,6 +230,7 @@ def test_evaluate_fuses_the_ld_and_the_segmenter_plus_sd_method_given(tiny, tmp_
     report = json.loads((out / "report.json").read_text())
     hybrid = f"linear({ld} + {seg_sd})"  # --fuse alone pairs the two learnt methods
     assert set(report["methods"]) == {ld, seg_sd, hybrid}
+    assert "25" in report["methods"][hybrid]["top1_recall@d"]  # SynthTown has positions
     record = report["hybrids"][hybrid]
     assert record["inputs"] == [ld, seg_sd] and 0.0 <= record["w_selected"] <= 1.0
     assert record["fallback"] in (None, "ld", "sd")

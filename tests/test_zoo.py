@@ -278,7 +278,7 @@ def test_zoo_list_json_lists_every_card(capsys):
     listed = json.loads(capsys.readouterr().out)
     names = {c["name"] for c in listed}
     assert {TINY, LOCALIZER, "deeplab-synthtown-small", "netvlad-sd-synthtown-small"} <= names
-    assert "deeplab-camvid" in names
+    assert {"deeplab-camvid", "netvlad-ld-imagenet", "netvlad-sd-camvid"} <= names  # real-world
     assert names == {c.name for c in list_cards()}
     for entry in listed:
         assert {"name", "task", "size", "sha256", "metrics"} <= set(entry)
@@ -376,6 +376,14 @@ def test_the_real_world_cards_give_their_corridor_recall_and_beat_the_synthtown_
         metrics = read_yaml(find_card(card).path, "card")["metrics"]
         assert r1[method] == pytest.approx(metrics["corridor/recall@1"], abs=1e-4)
     assert r1[ld] > r1["netvlad-ld-synthtown-small"] + 0.1
+    # the two fused on a VPR-Bench folder (no positions: Recall@N only), W or its fallback
+    assert main([*argv, "--fuse", "linear", "--out", str(tmp_path / "fused")]) == 0
+    report = json.loads((tmp_path / "fused" / "report.json").read_text())
+    hybrid = f"linear({ld} + {sd})"
+    assert set(report["methods"][hybrid]["recall@n"]) >= {"1", "5", "10"}
+    assert not report["methods"][hybrid]["top1_recall@d"]
+    record = report["hybrids"][hybrid]
+    assert 0.0 <= record["w_selected"] <= 1.0 and record["fallback"] in (None, "ld", "sd")
 
 
 def test_fetch_of_a_url_fails_offline_with_one_line(capsys, tmp_path, monkeypatch):
