@@ -20,7 +20,8 @@ Beside the speed:
   each one's share of the speed-up shows; ``store_write_ms_per_row``: the store writer
   alone, with the old progress policy (flush after every batch) and the new one (every
   few seconds), which both extraction variants above use; ``segmentation_images_per_s``:
-  DeepLabV3+ forward passes, plain and through the inference copy (`segment predict`).
+  DeepLabV3+ forward passes, plain and through the inference copy (`segment predict`);
+  ``loader_workers``: the new fp32 extraction with 0, 1 and 2 DataLoader workers.
 
 The checkpoint is a short ``semloc fit`` of configs/netvlad/synthtown_rgb.yaml
 (``--train-batches`` steps): speed does not depend on how long it trained.
@@ -44,6 +45,7 @@ import torch
 
 from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
+from semloc.data.loading import resolve_workers
 from semloc.descriptors.store import PROGRESS_EVERY_S, DescriptorStore, DescriptorStoreWriter
 from semloc.io import write_json_atomic
 from semloc.models.inference import batch_runner, inference_network
@@ -85,7 +87,9 @@ def checkpoint(data: Path, work: Path, train_batches: int) -> Path:
     return last
 
 
-def timed_extract(ckpt: Path, data: Path, out: Path, precision: str, optimised: bool) -> float:
+def timed_extract(
+    ckpt: Path, data: Path, out: Path, precision: str, optimised: bool, workers: int = 0
+) -> float:
     """Seconds for a fresh extraction of every image (stores written from scratch)."""
     shutil.rmtree(out, ignore_errors=True)
     start = time.perf_counter()
@@ -97,8 +101,20 @@ def timed_extract(ckpt: Path, data: Path, out: Path, precision: str, optimised: 
         progress=False,
         precision=precision,  # type: ignore[arg-type]
         optimised=optimised,
+        num_workers=workers,
     )
     return time.perf_counter() - start
+
+
+def loader_workers(ckpt: Path, data: Path, work: Path, repeats: int) -> dict[str, float]:
+    """Images/s of the optimised fp32 extraction with 0, 1 and 2 DataLoader workers: what
+    ``num_workers: auto`` is chosen from (semloc.data.loading)."""
+    speeds = {}
+    for workers in (0, 1, 2):
+        out = work / "stores" / f"workers{workers}"
+        runs = [timed_extract(ckpt, data, out, "fp32", True, workers) for _ in range(repeats)]
+        speeds[str(workers)] = round(len(descriptors(out)) / min(runs), 1)
+    return speeds
 
 
 def descriptors(out: Path) -> dict[str, np.ndarray]:
@@ -223,6 +239,7 @@ def main() -> int:
             "test": test_recall(rows, data),
         }
         print(f"{name:<20} {results[name]['images_per_s']:>7} images/s  diff {diff:.2e}")
+    workers = loader_workers(ckpt, data, work, args.repeats)
     changes = forward_changes(ckpt, args.repeats)
     segmentation = segmentation_forward(args.repeats)
     dim = next(iter(reference.values())).shape[0]
@@ -239,6 +256,11 @@ def main() -> int:
         "variants": results,
         "speedup_vs_old": {k: round(v["images_per_s"] / old, 2) for k, v in results.items()},
         "segmentation_images_per_s": segmentation,
+        "loader_workers": {
+            "images_per_s": workers,
+            "what": "the new fp32 extraction with 0, 1, 2 DataLoader workers; the "
+            f"variants above use 0; auto gives {resolve_workers('auto')} on this machine",
+        },
         "store_write_ms_per_row": {**writes, "descriptor_dim": dim},
         "changes": {
             "images_per_s": changes,

@@ -20,6 +20,9 @@ from semloc.io import NO_SPACE_ERRNOS, no_space
 from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
 
 USER_ERROR = 2
+INDEX_KINDS = ("flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat")
+"""semloc.retrieval.index.KINDS, spelled out: importing faiss to build the parser would slow
+every command (tests/test_index.py checks that the two agree)."""
 _T = TypeVar("_T")
 
 
@@ -47,6 +50,34 @@ non_negative_int = _ranged(int, "an integer >= 0", lambda v: v >= 0)
 non_negative_float = _ranged(float, "a finite number >= 0", lambda v: math.isfinite(v) and v >= 0)
 positive_float = _ranged(float, "a finite number > 0", lambda v: math.isfinite(v) and v > 0)
 fraction = _ranged(float, "a number in [0, 1]", lambda v: 0.0 <= v <= 1.0)  # NaN fails too
+
+
+def int_params(text: str) -> dict[str, int]:
+    """``name=value,name=value`` with integer values (faiss index parameters); the names
+    are checked by the command that uses them."""
+    params = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            params[name.strip()] = int(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise argparse.ArgumentTypeError(
+                f"expected name=integer[,name=integer...], got {text!r}"
+            )
+    return params
+
+
+def workers(text: str) -> int | str:
+    """``auto`` or an integer >= 0: DataLoader worker processes (semloc.data.loading)."""
+    if text == "auto":
+        return text
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected auto or an integer >= 0, got {text!r}")
+    return int(text)
+
+
 # by name, for the commands of lower layers that cannot import this module (semloc.zoo.cli)
 ARGUMENT_TYPES = {
     "positive_int": positive_int,
@@ -195,6 +226,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
         role=args.role,
         batch_size=args.batch_size,
         precision=args.precision,
+        num_workers=args.num_workers,
     )
     for store in stores:
         print(store)
@@ -299,7 +331,8 @@ def _cmd_index_build(args: argparse.Namespace) -> None:
 
     out = guard_output(args.out, SIDECAR_FILE, INDEX_FOLDER)  # before the build (save checks too)
     ensure_writable_dir(out.parent)
-    index = build_index(DescriptorStore.open(args.store), kind=args.kind, pca_dim=args.pca_dim)
+    store = DescriptorStore.open(args.store)
+    index = build_index(store, kind=args.kind, pca_dim=args.pca_dim, **args.params)
     index.save(out)
     print(f"{args.kind} index of {len(index)} descriptors ({index.dim}-d): {out}")
 
@@ -310,7 +343,8 @@ def _cmd_index_search(args: argparse.Namespace) -> None:
     from semloc.retrieval.index import DescriptorIndex
 
     guard_output_file(args.out, (".json",), "the results file")
-    index = DescriptorIndex.load(args.index)
+    index = DescriptorIndex.load(args.index, mmap=args.mmap)
+    index.set_search_params(**args.params)
     queries = DescriptorStore.open(args.queries)
     found = index.search_store(queries, k=args.k)
     # the thesis's k x m neighbour and distance matrices (one column per query)
@@ -333,13 +367,28 @@ def _add_index_commands(sub) -> None:
     p = isub.add_parser("build", help="index a database descriptor store")
     p.add_argument("--store", required=True, help="database store (.npy + .json)")
     p.add_argument("--out", required=True, help="index folder")
-    p.add_argument("--kind", choices=["flat", "hnsw", "ivfpq"], default="flat")
+    p.add_argument("--kind", choices=INDEX_KINDS, default="flat")
     p.add_argument("--pca-dim", type=positive_int, default=None)
+    p.add_argument(
+        "--params",
+        type=int_params,
+        default={},
+        help="index parameters, e.g. nlist=1000,m=32,refine=10,nprobe=16 (docs/retrieval.md)",
+    )
     p.set_defaults(func=_cmd_index_build)
     p = isub.add_parser("search", help="search a query store; writes k x m matrices as JSON")
     p.add_argument("--index", required=True, help="index folder")
     p.add_argument("--queries", required=True, help="query store of the same model")
     p.add_argument("--k", type=positive_int, default=10)
+    p.add_argument(
+        "--params",
+        type=int_params,
+        default={},
+        help="query-time parameters: efSearch (hnsw), nprobe (ivf*), refine (ivfpq)",
+    )
+    p.add_argument(
+        "--mmap", action="store_true", help="memory-map the index instead of reading it to RAM"
+    )
     p.add_argument("--out", required=True, help="JSON file of the results")
     p.set_defaults(func=_cmd_index_search)
 
@@ -439,6 +488,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["fp32", "bf16"],
         default="fp32",
         help="fp32: the training numbers; bf16: faster, but it moves descriptors",
+    )
+    p.add_argument(
+        "--num-workers",
+        type=workers,
+        default="auto",
+        help="image-decoding worker processes (auto: none on 2 cores, half the cores above)",
     )
     p.set_defaults(func=_cmd_extract)
 

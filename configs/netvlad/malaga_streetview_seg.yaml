@@ -57,7 +57,7 @@ data:
   image_size: [240, 320]
   batch_size: 4
   eval_batch_size: 32
-  num_workers: 4
+  num_workers: auto  # semloc.data.loading: none on 2 cores, half the cores above
   query_traversals: null
   resplit: true
   split_gap_m: 70.0

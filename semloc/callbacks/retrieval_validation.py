@@ -4,8 +4,10 @@ The datamodule names the role of each validation (and test) loader
 (``GeoDataModule.loader_roles``); for the ``database`` and ``queries`` loaders the
 task's ``validation_step`` returns ``embed(batch)`` (an (N, D) tensor), and other
 loaders (``labelled`` images of a segmentation fit) are none of this callback's
-business. At epoch end it searches the queries against the database (exact L2), and
-logs
+business. At epoch end it searches the queries against the database (exact L2 with a
+faiss flat index, as the pipeline and ``semloc evaluate`` do: 3.4x the numpy search of
+``semloc.retrieval.search`` in ``benchmarks/results/retrieval.json``, same rankings up to
+float32 rounding of near-ties; exact ties rank by lower row in both), and logs
 ``val/recall@1``, ``val/recall@5``, ``val/recall@10``, ``val/top1_recall@25m`` (thesis
 Section 4.1) and, when the split has several query conditions, ``val/recall@5/<cond>``.
 ``ModelCheckpoint(monitor="val/recall@5", mode="max")`` then keeps the best epoch, as
@@ -25,8 +27,8 @@ from lightning.pytorch.loggers import TensorBoardLogger
 
 from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES, attached_datamodule
 from semloc.reporting.retrieval_grid import retrieval_grid
+from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
-from semloc.retrieval.search import exact_search
 
 
 class RetrievalValidation(L.Callback):
@@ -93,7 +95,7 @@ class RetrievalValidation(L.Callback):
         if len(db_desc) != len(database) or len(q_desc) != len(queries):
             return  # a partial epoch (limit_val_batches): nothing comparable to log
         k = min(max(self.ns), len(database))
-        found = exact_search(q_desc, db_desc, k=k)
+        found = build_index(db_desc).search(q_desc, k=k)
         result = evaluate(
             found.indices, queries, database, self.radius_m, ns=range(1, k + 1), ds=[self.radius_m]
         )

@@ -45,6 +45,7 @@ from semloc.data.datasets import (
     build_transform,
 )
 from semloc.data.descriptor_data import ConcatenatedDescriptors, DescriptorDataset
+from semloc.data.loading import AUTO, Workers, loader_options
 from semloc.data.readers import read_dataset
 from semloc.data.splits import assign_geographic_splits
 from semloc.data.table import GeoImageTable
@@ -54,7 +55,9 @@ from semloc.errors import (
     Check,
     SemlocInputError,
     check_fields,
+    either,
     integer,
+    one_of,
 )
 
 SPLITS = ("train", "val", "test")
@@ -63,7 +66,7 @@ DATA_RANGES: dict[str, Check] = {
     "image_size": IMAGE_SIZE,
     "batch_size": integer(1),
     "eval_batch_size": integer(1),
-    "num_workers": integer(0),
+    "num_workers": either(integer(0), one_of(AUTO)),
     "split_gap_m": FINITE_NON_NEGATIVE,
     "split_variant": integer(0),
 }
@@ -102,7 +105,9 @@ class GeoDataModule(L.LightningDataModule):
         image_size: network input (height, width).
         batch_size: training tuples per step (thesis: 4).
         eval_batch_size: images per step when embedding.
-        num_workers: DataLoader worker processes for image loading.
+        num_workers: DataLoader worker processes for image loading, or ``auto``: chosen by
+            the usable cores (:mod:`semloc.data.loading`; none on 2 cores, where
+            workers were measured to slow extraction down).
         query_traversals: restrict queries to these traversals (all when None).
         resplit: recompute the geographic split even if the table has one.
         split_gap_m: guard gap between splits (at least the negative threshold).
@@ -132,7 +137,7 @@ class GeoDataModule(L.LightningDataModule):
         image_size: tuple[int, int] = (120, 160),
         batch_size: int = 4,
         eval_batch_size: int = 32,
-        num_workers: int = 0,
+        num_workers: Workers = AUTO,
         query_traversals: Sequence[str] | None = None,
         resplit: bool = False,
         split_gap_m: float = 25.0,
@@ -286,8 +291,8 @@ class GeoDataModule(L.LightningDataModule):
             data,
             batch_size=self.hparams.eval_batch_size,
             shuffle=False,
-            num_workers=self.hparams.num_workers,
             worker_init_fn=reseed_worker,
+            **loader_options(self.hparams.num_workers),
         )
 
     def loader(self, table: GeoImageTable) -> DataLoader:
@@ -327,8 +332,8 @@ class GeoDataModule(L.LightningDataModule):
                 data,
                 batch_size=hp.batch_size,
                 shuffle=True,
-                num_workers=hp.num_workers,
                 worker_init_fn=reseed_worker,
+                **loader_options(hp.num_workers),
                 # DeepLabV3+'s image-pooling batch norm cannot train on a batch of one
                 drop_last=len(data) > hp.batch_size,
             )

@@ -19,9 +19,10 @@ from semloc.data.descriptor_data import ConcatenatedDescriptors
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
 from semloc.retrieval.evaluation import MAX_N
+from semloc.retrieval.index import build_index
 from semloc.retrieval.keypoints import keypoint_search
 from semloc.retrieval.methods import METHODS, SINGLE_METHODS
-from semloc.retrieval.search import SearchResult, exact_search
+from semloc.retrieval.search import SearchResult
 
 
 def fusion_descriptors(
@@ -70,7 +71,7 @@ def search_split(
     for method in SINGLE_METHODS:
         if METHODS[method].has_descriptor:
             vectors = describe(method, rows, outputs, batch_size)  # one pass (one model load)
-            results[method] = exact_search(vectors[~is_db], vectors[is_db], k=k)
+            results[method] = build_index(vectors[is_db]).search(vectors[~is_db], k=k)
         else:
             results[method] = keypoint_search(
                 database,

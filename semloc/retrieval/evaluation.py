@@ -14,8 +14,9 @@ import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
+from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate
-from semloc.retrieval.search import SearchResult, exact_search
+from semloc.retrieval.search import SearchResult
 
 MAX_N = 20  # Recall@N is reported for N = 1..20 (thesis Section 4.1)
 
@@ -42,7 +43,7 @@ def rank_methods(
         else:
             db_desc = describe_table(database, method, progress=progress)
             q_desc = describe_table(queries, method, progress=progress)
-        ranked[method] = exact_search(q_desc, db_desc, k=k)
+        ranked[method] = build_index(db_desc).search(q_desc, k=k)
     return ranked
 
 

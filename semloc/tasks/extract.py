@@ -34,6 +34,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Subset
 
 from semloc.data.datamodule import GeoDataModule
+from semloc.data.loading import AUTO, Workers, loader_options
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStoreWriter, is_complete_store, store_files
@@ -169,7 +170,7 @@ def _extract_one(
             remaining,
             batch_size=datamodule.hparams.eval_batch_size,
             shuffle=False,
-            num_workers=datamodule.hparams.num_workers,
+            **loader_options(datamodule.hparams.num_workers),
         )
         _embed_into(run, loader, writer, progress, task)
     return npy_path
@@ -187,6 +188,7 @@ def extract_store(
     progress: bool = True,
     precision: Precision = "fp32",
     optimised: bool = True,
+    num_workers: Workers = AUTO,
 ) -> list[Path]:
     """Embed the selected images of ``data`` with ``checkpoint``; one store per traversal.
 
@@ -206,13 +208,16 @@ def extract_store(
             cache-sized CPU passes: the same fp32 descriptors up to float rounding, ~3x
             the images/s on CPU); ``False`` runs the plain network, to measure the
             difference.
+        num_workers: DataLoader workers decoding images, or ``auto`` for this machine
+            (:mod:`semloc.data.loading`), whatever the training run used.
 
     Returns the ``.npy`` paths, in traversal order. Runs on CUDA when available.
     """
     checkpoint, out = Path(checkpoint), Path(out)
     require_file(checkpoint, "checkpoint")
     settings = datamodule_settings(checkpoint, image_size)
-    datamodule = GeoDataModule(root=str(data), **{**settings, "eval_batch_size": batch_size})
+    loading = {"eval_batch_size": batch_size, "num_workers": num_workers}
+    datamodule = GeoDataModule(root=str(data), **{**settings, **loading})
     tables = _select_rows(datamodule, traversal, split, role)
     module = _load_module(checkpoint)
     module.to(torch.device("cuda" if torch.cuda.is_available() else "cpu"))
