@@ -26,6 +26,7 @@ import platform
 import resource
 import statistics
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -49,20 +50,37 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def median_nn_distance(real: np.ndarray) -> float:
+    """Median distance of each row to its nearest other row (exact search)."""
+    return float(np.median(build_index(real).search(real, k=2).distances[:, 1]))
+
+
+def perturbed(rows: np.ndarray, scale: float, rng: np.random.Generator) -> np.ndarray:
+    """``rows`` plus isotropic Gaussian noise of expected norm ``scale``, L2-normalised."""
+    noisy = rows + rng.normal(0, scale / np.sqrt(rows.shape[1]), rows.shape).astype(np.float32)
+    return noisy / np.linalg.norm(noisy, axis=1, keepdims=True)
+
+
+def tiled_copies(
+    real: np.ndarray, copies: int, noise: float, seed: int = 0
+) -> Iterator[np.ndarray]:
+    """The real rows, then ``copies - 1`` copies of them, each perturbed (:func:`perturbed`)
+    with ``noise`` x their median nearest-neighbour distance: a large map with the real
+    rows' dimension and distribution, one copy at a time (so it can be streamed to disk)."""
+    rng = np.random.default_rng(seed)
+    scale = noise * median_nn_distance(real)
+    yield real / np.linalg.norm(real, axis=1, keepdims=True)
+    for _ in range(copies - 1):
+        yield perturbed(real, scale, rng)
+
+
 def _tiled_map(localizer: Localizer, size: int, noise: float, seed: int = 0) -> dict:
     """Replace the localizer's map by ``size`` rows tiled from the real one (see docstring)."""
-    rng = np.random.default_rng(seed)
     n = len(localizer.table)
     copies = -(-size // n)
     for method, index in localizer.indexes.items():
         real = index.index.reconstruct_n(0, n)
-        scale = noise * float(np.median(index.search(real, k=2).distances[:, 1]))
-        tiles = [real] + [
-            real + rng.normal(0, scale / np.sqrt(real.shape[1]), real.shape).astype(np.float32)
-            for _ in range(copies - 1)
-        ]
-        vectors = np.concatenate(tiles)[:size]
-        vectors /= np.linalg.norm(vectors, axis=1, keepdims=True)
+        vectors = np.concatenate(list(tiled_copies(real, copies, noise, seed)))[:size]
         localizer.indexes[method] = build_index(vectors)
     df = pd.concat(
         [

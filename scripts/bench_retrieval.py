@@ -23,6 +23,7 @@ Usage: python scripts/bench_retrieval.py [--n 10000] [--dim 4096] [--queries 500
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -107,6 +108,13 @@ def _searcher(index: DescriptorIndex, params: dict[str, int]) -> Searcher:
     return search
 
 
+def merge_json(path: Path, entries: dict) -> None:
+    """Write ``entries`` into the JSON object at ``path``, keeping its other keys: the 10k
+    comparison of this script and the 1M entry of ``bench_index_1m.py`` share one file."""
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    write_json_atomic(path, {**old, **entries})
+
+
 def timed(search: Searcher, queries: np.ndarray) -> tuple[float, SearchResult]:
     """``(ms per query, result)`` of one batched search, after a warm-up search."""
     search(queries[:WARMUP_QUERIES])
@@ -143,7 +151,7 @@ def main() -> int:
         entry["ratio_to_fastest_exact"] = round(
             entry["ms_per_query"] / methods[fastest]["ms_per_query"], 3
         )
-    write_json_atomic(
+    merge_json(
         args.out,
         {
             "benchmark": "retrieval",

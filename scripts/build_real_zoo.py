@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import Any
 
 from semloc.cli import main as semloc_main
-from semloc.data.palette import colorize
 from semloc.data.readers import read_dataset
 from semloc.models.netvlad import (
     PlaceRecognitionNet,
@@ -49,6 +48,7 @@ from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
 from semloc.zoo.export import export_network
 from semloc.zoo.model import SegmentationModel, load
 from semloc.zoo.preprocess import image_batch, image_chunks
+from semloc.zoo.semantic import colour_coded_masks
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE_SIZE = (120, 160)
@@ -84,7 +84,7 @@ def inputs(photos: list[Path], modality: str, segmenter: SegmentationModel | Non
     for chunk in image_chunks(photos, 32):
         if modality == "segmentation":
             assert segmenter is not None
-            chunk = [colorize(labels) for labels in segmenter.segment(chunk)]
+            chunk = colour_coded_masks(segmenter, chunk)
         yield image_batch(chunk, IMAGE_SIZE, modality)
 
 

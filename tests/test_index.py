@@ -1,13 +1,22 @@
 """faiss indexes over descriptor stores: exactness, ANN recall, save/load, refusals."""
 
+import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from semloc.cli import INDEX_KINDS, main
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
-from semloc.retrieval.index import INDEX_FILE, DescriptorIndex, build_index, recall_vs_exact
+from semloc.retrieval.index import (
+    INDEX_FILE,
+    KINDS,
+    DescriptorIndex,
+    build_index,
+    recall_vs_exact,
+)
 from semloc.retrieval.search import SearchResult, exact_search
 
 
@@ -136,3 +145,101 @@ def test_corrupt_or_missing_index_file_named(tmp_path):
     path.unlink()
     with pytest.raises(SemlocInputError, match=f"{INDEX_FILE}: faiss index file not found"):
         DescriptorIndex.load(tmp_path / "idx")
+
+
+# ------------------------------------------------ IVF kinds, refine, mmap (issue 12 §5)
+# 5,000 x 64 rows around 20 centres, queries perturbed rows (as the benchmarks do); nlist
+# defaults to sqrt(n) = 70, nprobe 16: every query's cluster is covered, so what is left is
+# each kind's coding error. Measured on this data: ivfflat 1.0, ivfsq8 0.995, ivfpq m=8
+# with refine=8 0.993 (without re-ranking, i.e. refine=1, 0.57); 0.95 leaves room for
+# faiss version drift while still failing a kind that searches the wrong lists or
+# re-ranks nothing.
+IVF_CASES = [("ivfflat", {}), ("ivfsq8", {}), ("ivfpq", {"m": 8, "refine": 8})]
+
+
+@pytest.fixture(scope="module")
+def ivf_data() -> tuple[np.ndarray, np.ndarray, SearchResult]:
+    db = _clustered(5000, 64)
+    rng = np.random.default_rng(1)
+    q = db[rng.choice(len(db), 200, replace=False)] + 0.05 * rng.standard_normal((200, 64))
+    return db, q, exact_search(q, db, k=10)
+
+
+@pytest.mark.parametrize(("kind", "params"), IVF_CASES)
+def test_ivf_kinds_recall_at_10(ivf_data, kind, params):
+    db, q, exact = ivf_data
+    index = build_index(db, kind=kind, **params)
+    assert recall_vs_exact(index.search(q, k=10), exact) >= 0.95
+
+
+def test_refine_reranks_the_ivfpq_candidates(ivf_data):
+    db, q, exact = ivf_data
+    index = build_index(db, kind="ivfpq", m=8, refine=8)
+    refined = recall_vs_exact(index.search(q, k=10), exact)
+    index.set_search_params(refine=1)  # exact order of the top 10 only: IVF-PQ's recall
+    assert refined - recall_vs_exact(index.search(q, k=10), exact) > 0.2
+
+
+@pytest.mark.parametrize(
+    ("kind", "params"), [("flat", {}), ("hnsw", {}), ("ivfpq", {"m": 8}), *IVF_CASES]
+)
+def test_mmap_load_searches_like_ram_load(tmp_path, kind, params):
+    db, q = _clustered(3000, 32), _clustered(50, 32, seed=2)
+    build_index(db, kind=kind, **params).save(tmp_path / "idx")
+    in_ram = DescriptorIndex.load(tmp_path / "idx").search(q, k=10)
+    mapped = DescriptorIndex.load(tmp_path / "idx", mmap=True)
+    found = mapped.search(q, k=10)
+    np.testing.assert_array_equal(found.indices, in_ram.indices)
+    np.testing.assert_array_equal(found.distances, in_ram.distances)
+    maps = Path("/proc/self/maps").read_text()
+    assert str((tmp_path / "idx" / INDEX_FILE).resolve()) in maps  # mapped, not read
+
+
+@pytest.mark.parametrize(
+    ("kind", "params", "message"),
+    [
+        ("ivfflat", {"nprobe": 0}, "nprobe=0 must be >= 1"),
+        ("ivfsq8", {"nlist": 0}, "nlist=0 must be >= 1"),
+        ("ivfpq", {"m": 8, "refine": -1}, "refine=-1 must be >= 0"),
+        ("ivfpq", {"m": 8, "nbits": 17}, "nbits=17 must be between 1 and 16"),
+        ("hnsw", {"M": 0}, "M=0 must be >= 1"),
+        ("ivfsq8", {"m": 8}, "unknown parameter(s) m"),
+        ("ivfflat", {"nlist": 200}, "too few to train nlist=200"),
+    ],
+)
+def test_bad_index_parameters_refused(kind, params, message):
+    with pytest.raises(SemlocInputError, match=re.escape(message)) as err:
+        build_index(_clustered(150, 16), kind=kind, **params)
+    assert len(str(err.value).splitlines()) == 1
+
+
+def test_refine_at_search_time_needs_a_refine_index():
+    plain = build_index(_clustered(600, 16), kind="ivfpq", m=4, nbits=4, nlist=8)
+    with pytest.raises(SemlocInputError, match="built with refine=0"):
+        plain.set_search_params(refine=4)
+    refined = build_index(_clustered(600, 16), kind="ivfpq", m=4, nbits=4, nlist=8, refine=4)
+    with pytest.raises(SemlocInputError, match="built with refine=4"):
+        refined.set_search_params(refine=0)
+    with pytest.raises(SemlocInputError, match="nprobe=0 must be >= 1"):
+        refined.set_search_params(nprobe=0)
+
+
+def test_cli_builds_and_searches_mmap_with_params(tmp_path, capsys):
+    store = _store(tmp_path / "db", _clustered(2000, 32))
+    out, found = tmp_path / "idx", tmp_path / "found.json"
+    build = ["index", "build", "--store", str(store.path), "--out", str(out)]
+    assert main([*build, "--kind", "ivfpq", "--params", "m=8,refine=4,nlist=20"]) == 0
+    assert DescriptorIndex.load(out).meta["params"]["refine"] == 4
+    search = ["index", "search", "--index", str(out), "--queries", str(store.path)]
+    assert main([*search, "--mmap", "--params", "nprobe=20,refine=8", "--out", str(found)]) == 0
+    hits = json.loads(found.read_text())["indices_k_by_m"]
+    assert np.mean(np.array(hits[0]) == np.arange(2000)) > 0.99  # each row finds itself
+    for bad, needle in (("m=x", "name=integer"), ("nprobe=0", "nprobe=0 must be >= 1")):
+        capsys.readouterr()
+        assert main([*build, "--kind", "ivfflat", "--params", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err
+
+
+def test_cli_index_kinds_match_the_library():
+    assert INDEX_KINDS == KINDS

@@ -1,4 +1,4 @@
-"""faiss indexes over descriptor stores: exact, HNSW and IVF-PQ search, saved with a sidecar.
+"""faiss indexes over descriptor stores: exact, HNSW and IVF search, saved with a sidecar.
 
 :func:`build_index` turns a :class:`~semloc.descriptors.store.DescriptorStore` (or a bare
 ``(n, d)`` array) into a :class:`DescriptorIndex` whose :meth:`~DescriptorIndex.search`
@@ -19,7 +19,20 @@ squared) distances. Kinds (docs/architecture.md, "Descriptor store"):
   it is slower than exact search (3.4 ms/query at recall@10 0.995, 1.1 ms at efSearch 32);
 - ``"ivfpq"``: ``IndexIVFPQ`` (params ``nlist``, ``m``, ``nbits``, ``nprobe``), trained on
   the database vectors, compressed to ``m * nbits / 8`` bytes per image (benchmark map:
-  0.28 ms/query, recall@10 0.79 with the default 64-byte codes).
+  0.28 ms/query, recall@10 0.79 with the default 64-byte codes). With ``refine`` >= 1 it
+  is wrapped in ``IndexRefineFlat``: the index also keeps the exact float32 vectors and
+  re-ranks the ``refine * k`` best IVF-PQ candidates by their exact distances, which
+  brings recall close to IVF-Flat's for ``4 * dim`` more bytes per image, on disk and
+  (unless loaded with ``mmap``) in RAM;
+- ``"ivfsq8"``: ``IndexIVFScalarQuantizer`` with 8-bit codes (``dim`` bytes per image;
+  params ``nlist``, ``nprobe``), and ``"ivfflat"``: ``IndexIVFFlat`` (exact float32 vectors
+  in the lists; ``nlist``, ``nprobe``).
+
+At a million images (``scripts/bench_index_1m.py``, docs/retrieval.md "A map of a
+million images") the IVF kinds are the ones that fit the 10 ms / 2 GB budget;
+:meth:`DescriptorIndex.load` with ``mmap=True`` maps the index file instead of reading
+it (faiss ``IO_FLAG_MMAP_IFC``: inverted lists, flat and refine vectors stay on disk and
+are paged in by the search), so a map need not fit in RAM.
 
 ``pca_dim`` first projects database and queries with :func:`semloc.models.pca.fit_pca`
 (not whitened, then L2-normalised): ``faiss.PCAMatrix`` took about 9 minutes for
@@ -27,7 +40,7 @@ squared) distances. Kinds (docs/architecture.md, "Descriptor store"):
 faster. Distances are then those of the projected vectors.
 
 :meth:`DescriptorIndex.save` writes a folder atomically: ``index.faiss``
-(``faiss.serialize_index``), ``index.json`` (kind, params, dims, count and the store's model
+(``faiss.write_index``, streamed), ``index.json`` (kind, params, dims, count and the store's model
 id/hash, modality, traversal, paths) and, with PCA, ``pca.npz``.
 """
 
@@ -35,6 +48,7 @@ from __future__ import annotations
 
 import json
 import math
+import mmap
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -53,14 +67,23 @@ from semloc.io import atomic_dir, guard_output, read_json_sidecar
 from semloc.models.pca import PCAProjection, fit_pca
 from semloc.retrieval.search import SearchResult
 
-IndexKind = Literal["flat", "hnsw", "ivfpq"]
-KINDS = ("flat", "hnsw", "ivfpq")
+IndexKind = Literal["flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat"]
+KINDS = ("flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat")
+IVF_KINDS = ("ivfpq", "ivfsq8", "ivfflat")
 DEFAULT_PARAMS: dict[str, dict[str, int]] = {
     "flat": {},
     "hnsw": {"M": 32, "efConstruction": 80, "efSearch": 128},  # recall@10 0.99 in the tests
-    "ivfpq": {"nbits": 8, "nprobe": 16},  # nlist and m default from the data, see below
+    "ivfpq": {"nbits": 8, "nprobe": 16, "refine": 0},  # nlist, m default from the data, below
+    "ivfsq8": {"nprobe": 16},
+    "ivfflat": {"nprobe": 16},
 }
-_SEARCH_PARAMS = {"flat": (), "hnsw": ("efSearch",), "ivfpq": ("nprobe",)}  # query-time knobs
+_SEARCH_PARAMS = {  # query-time knobs
+    "flat": (),
+    "hnsw": ("efSearch",),
+    "ivfpq": ("nprobe", "refine"),
+    "ivfsq8": ("nprobe",),
+    "ivfflat": ("nprobe",),
+}
 STORE_KEYS = ("model_id", "model_hash", "modality", "traversal", "paths", "normalisation")
 """Store sidecar keys copied into the index sidecar (``None`` for a bare array)."""
 INDEX_FILE, SIDECAR_FILE, PCA_FILE = "index.faiss", "index.json", "pca.npz"
@@ -91,20 +114,31 @@ class DescriptorIndex:
 
     # ------------------------------------------------------------------ search
     def set_search_params(self, **params: int) -> None:
-        """Change the query-time knobs (``efSearch`` for HNSW, ``nprobe`` for IVF-PQ).
+        """Change the query-time knobs (``efSearch`` for HNSW, ``nprobe`` for IVF kinds,
+        ``refine`` for an IVF-PQ index built with ``refine`` >= 1).
 
         Trades speed for recall without rebuilding; the new values are kept in
         :attr:`meta` and so saved with the index.
         """
-        allowed = _SEARCH_PARAMS[self.meta["kind"]]
+        kind = self.meta["kind"]
+        allowed = _SEARCH_PARAMS[kind]
         unknown = sorted(set(params) - set(allowed))
         if unknown:
             raise SemlocInputError(
-                f"{self.meta['kind']} index: {', '.join(unknown)} cannot be changed at search "
+                f"{kind} index: {', '.join(unknown)} cannot be changed at search "
                 f"time; expected {', '.join(allowed) or 'none'}"
             )
-        self.meta["params"] = {**self.meta["params"], **{k: int(v) for k, v in params.items()}}
-        _apply_search_params(self.index, self.meta["kind"], self.meta["params"])
+        new = {**self.meta["params"], **{k: int(v) for k, v in params.items()}}
+        _check_positive(kind, new)
+        built = self.meta["params"].get("refine", 0)  # absent before refine existed
+        if "refine" in params and (new["refine"] == 0) != (built == 0):
+            raise SemlocInputError(
+                f"ivfpq index: refine={new['refine']} at search time, but the index was built "
+                f"with refine={built}; refine >= 1 needs an index built with refine >= 1 "
+                "(it keeps the exact vectors), and cannot be 0 for one"
+            )
+        self.meta["params"] = new
+        _apply_search_params(self.index, kind, new)
 
     def search(
         self, queries: ArrayLike, k: int = 10, batch_size: int | None = None
@@ -175,24 +209,33 @@ class DescriptorIndex:
         or an empty one is replaced, anything else refused (:func:`semloc.io.guard_output`);
         several writers of one folder at once each succeed, the last one's index stays."""
         with atomic_dir(guard_output(folder, SIDECAR_FILE, INDEX_FOLDER)) as tmp:
-            # serialised here and written by Python, so a full disk is an OSError, not a
-            # faiss RuntimeError
-            (tmp / INDEX_FILE).write_bytes(faiss.serialize_index(self.index).tobytes())
+            # streamed through Python's file object in 1 MiB blocks: no in-memory copy of
+            # the index (serialize_index + tobytes held it twice more), and a full disk
+            # is still an OSError (the callback's exception propagates), not a RuntimeError
+            with open(tmp / INDEX_FILE, "wb") as file:
+                faiss.write_index(self.index, faiss.PyCallbackIOWriter(file.write))
             if self.pca is not None:
                 state = {name: t.numpy() for name, t in self.pca.state_dict().items()}
                 np.savez(tmp / PCA_FILE, **state)
             (tmp / SIDECAR_FILE).write_text(json.dumps(self.meta, indent=2, sort_keys=True) + "\n")
 
     @classmethod
-    def load(cls, folder: str | os.PathLike) -> DescriptorIndex:
+    def load(cls, folder: str | os.PathLike, mmap: bool = False) -> DescriptorIndex:
         """Read a folder written by :meth:`save`.
+
+        With ``mmap`` the faiss file is memory-mapped, not read (``IO_FLAG_MMAP_IFC``):
+        the vectors and codes (IVF lists, flat / refine / HNSW storage) stay in the file
+        and the search pages in what it touches, as reclaimable page cache, so the
+        index need not fit in RAM; only the coarse centroids, codebooks and graph are
+        read. Results are identical to an in-RAM load. The file must not be replaced
+        in place while mapped (:meth:`save` writes a new folder and renames it).
 
         Raises :class:`SemlocInputError` naming the file when the sidecar, the faiss
         index or the PCA file is missing, unreadable, or disagrees with the sidecar.
         """
         folder = Path(folder)
         meta = _read_sidecar(folder / SIDECAR_FILE)
-        index = _read_faiss(folder / INDEX_FILE, meta)
+        index = _read_faiss(folder / INDEX_FILE, meta, mmap)
         _apply_search_params(index, meta["kind"], meta["params"])
         pca = _read_pca(folder / PCA_FILE, meta) if meta["pca_dim"] is not None else None
         return cls(index=index, meta=meta, pca=pca)
@@ -218,15 +261,18 @@ def build_index(
     """Build a :class:`DescriptorIndex` of ``kind`` over a store's rows (or an ``(n, d)`` array).
 
     ``params`` override :data:`DEFAULT_PARAMS`: for ``"hnsw"`` ``M``, ``efConstruction``,
-    ``efSearch``; for ``"ivfpq"`` ``nlist`` (default ``sqrt(n)``, capped so that every
-    list gets 39 training vectors, faiss's minimum without warning), ``m`` (sub-quantisers,
-    must divide the indexed dimension; default its largest divisor <= 64), ``nbits`` and
-    ``nprobe``. Database rows are streamed into faiss in chunks of bounded size; PCA and
-    IVF-PQ training use at most ``256`` vectors per centroid (faiss would subsample
-    to that anyway), drawn with a fixed seed.
+    ``efSearch``; for the IVF kinds ``nlist`` (default ``sqrt(n)``, capped so that every
+    list gets 39 training vectors, faiss's minimum without warning) and ``nprobe``; for
+    ``"ivfpq"`` also ``m`` (sub-quantisers, must divide the indexed dimension; default its
+    largest divisor <= 64), ``nbits`` and ``refine`` (0: none; else re-rank ``refine * k``
+    candidates by exact distance). All are integers >= 1 (``refine`` >= 0). Database
+    rows are streamed into faiss in chunks of bounded size (a memmapped store is never
+    read whole); PCA and IVF training use a sample of at most ``256`` vectors per
+    centroid (faiss would subsample to that anyway), drawn with a fixed seed.
 
-    Raises :class:`SemlocInputError` for an unknown kind or parameter, an empty or
-    non-finite database, too few vectors to train IVF-PQ or fit PCA, or a bad ``m``.
+    Raises :class:`SemlocInputError` for an unknown kind or parameter, a parameter out of
+    range, an empty or non-finite database, too few vectors to train an IVF kind or fit
+    PCA, or a bad ``m``.
     """
     vectors, store_meta = _unpack(store_or_vectors)
     if kind not in KINDS:
@@ -237,10 +283,11 @@ def build_index(
     full = _resolve_params(kind, params, n, index_dim)
     index = _new_index(kind, index_dim, full)
     result = DescriptorIndex(index=index, meta={}, pca=pca)
-    if kind == "ivfpq":
-        _train_ivfpq(result, vectors, full)
+    if kind in IVF_KINDS:
+        _train_ivf(result, vectors, full)
     for start, chunk in _chunks(vectors):
         index.add(result._prepare(chunk, "database descriptors", start))
+        _drop_mapped_pages(vectors)
     _apply_search_params(index, kind, full)
     result.meta = {
         "kind": kind,
@@ -271,8 +318,10 @@ def _unpack(store_or_vectors: DescriptorStore | ArrayLike) -> tuple[np.ndarray, 
 
 
 def _resolve_params(kind: str, given: dict[str, int], n: int, dim: int) -> dict[str, int]:
-    """Defaults completed with ``given``, unknown names refused; IVF-PQ sizes checked."""
-    allowed = set(DEFAULT_PARAMS[kind]) | ({"nlist", "m"} if kind == "ivfpq" else set())
+    """Defaults completed with ``given``, unknown names refused; ranges and IVF sizes checked."""
+    allowed = set(DEFAULT_PARAMS[kind])
+    allowed |= {"nlist"} if kind in IVF_KINDS else set()
+    allowed |= {"m"} if kind == "ivfpq" else set()
     unknown = sorted(set(given) - allowed)
     if unknown:
         raise SemlocInputError(
@@ -280,24 +329,38 @@ def _resolve_params(kind: str, given: dict[str, int], n: int, dim: int) -> dict[
             f"expected {', '.join(sorted(allowed)) or 'none'}"
         )
     full = {**DEFAULT_PARAMS[kind], **{key: int(value) for key, value in given.items()}}
-    if kind == "ivfpq":
+    if kind in IVF_KINDS:
         full.setdefault("nlist", max(1, min(math.isqrt(n), n // 39)))
+    if kind == "ivfpq":
         full.setdefault("m", max(d for d in range(1, min(64, dim) + 1) if dim % d == 0))
-        _check_ivfpq(full, n, dim)
+    _check_positive(kind, full)
+    if kind in IVF_KINDS:
+        _check_ivf(kind, full, n, dim)
     return full
 
 
-def _check_ivfpq(params: dict[str, int], n: int, dim: int) -> None:
-    if params["m"] < 1 or dim % params["m"]:
+def _check_positive(kind: str, params: dict[str, int]) -> None:
+    """Every parameter >= 1 (``refine`` >= 0, ``nbits`` <= 16): faiss would abort or hang."""
+    for key, value in params.items():
+        low, high = (0 if key == "refine" else 1), (16 if key == "nbits" else None)
+        if value < low or (high is not None and value > high):
+            bounds = f"between {low} and {high}" if high else f">= {low}"
+            raise SemlocInputError(f"{kind} index: {key}={value} must be {bounds}")
+
+
+def _check_ivf(kind: str, params: dict[str, int], n: int, dim: int) -> None:
+    if kind == "ivfpq" and dim % params["m"]:
         raise SemlocInputError(
             f"ivfpq index: m={params['m']} sub-quantisers must divide the dimension {dim}"
         )
-    needed = max(params["nlist"], 2 ** params["nbits"])
+    codes = 2 ** params["nbits"] if kind == "ivfpq" else 0
+    needed = max(params["nlist"], codes)
     if n < needed:
+        per_code = f" and 2^nbits={codes} codes per sub-quantiser" if codes else ""
         raise SemlocInputError(
-            f"ivfpq index: {n} database vectors are too few to train nlist={params['nlist']} "
-            f"lists and 2^nbits={2 ** params['nbits']} codes per sub-quantiser "
-            f"(need at least {needed}); use kind 'flat' or 'hnsw', or smaller nlist/nbits"
+            f"{kind} index: {n} database vectors are too few to train nlist={params['nlist']} "
+            f"lists{per_code} (need at least {needed}); use kind 'flat' or 'hnsw', or "
+            f"smaller nlist{'/nbits' if codes else ''}"
         )
 
 
@@ -308,21 +371,32 @@ def _new_index(kind: str, dim: int, params: dict[str, int]) -> faiss.Index:
         index = faiss.IndexHNSWFlat(dim, params["M"])
         index.hnsw.efConstruction = params["efConstruction"]
         return index
-    quantizer = faiss.IndexFlatL2(dim)  # the faiss wrapper keeps it referenced by the index
-    return faiss.IndexIVFPQ(quantizer, dim, params["nlist"], params["m"], params["nbits"])
+    # the faiss wrappers keep the quantizer and a refined base index referenced
+    quantizer, nlist = faiss.IndexFlatL2(dim), params["nlist"]
+    if kind == "ivfsq8":
+        return faiss.IndexIVFScalarQuantizer(quantizer, dim, nlist, faiss.ScalarQuantizer.QT_8bit)
+    if kind == "ivfflat":
+        return faiss.IndexIVFFlat(quantizer, dim, nlist)
+    ivfpq = faiss.IndexIVFPQ(quantizer, dim, nlist, params["m"], params["nbits"])
+    return faiss.IndexRefineFlat(ivfpq) if params["refine"] else ivfpq
 
 
 def _apply_search_params(index: faiss.Index, kind: str, params: dict[str, int]) -> None:
     """Set the query-time knobs (``faiss.write_index`` does not keep IVF's ``nprobe``)."""
     if kind == "hnsw":
         cast(faiss.IndexHNSW, index).hnsw.efSearch = params["efSearch"]
-    elif kind == "ivfpq":
-        cast(faiss.IndexIVF, index).nprobe = params["nprobe"]
+    elif kind in IVF_KINDS:
+        faiss.extract_index_ivf(index).nprobe = params["nprobe"]
+    if params.get("refine"):  # absent from indexes saved before refine existed
+        cast(faiss.IndexRefine, index).k_factor = float(params["refine"])
 
 
-def _train_ivfpq(result: DescriptorIndex, vectors: np.ndarray, params: dict[str, int]) -> None:
-    cap = _MAX_TRAIN_PER_CENTROID * max(params["nlist"], 2 ** params["nbits"])
+def _train_ivf(result: DescriptorIndex, vectors: np.ndarray, params: dict[str, int]) -> None:
+    """Train the coarse quantizer (and PQ codebooks) on a seeded sample of the rows."""
+    codes = 2 ** params["nbits"] if "nbits" in params else 0
+    cap = _MAX_TRAIN_PER_CENTROID * max(params["nlist"], codes)
     sample = result._prepare(_sample_rows(vectors, cap), "database descriptors", 0)
+    _drop_mapped_pages(vectors)
     result.index.train(sample)
 
 
@@ -349,6 +423,20 @@ def _sample_rows(vectors: np.ndarray, cap: int) -> np.ndarray:
     return vectors[rows]
 
 
+def _drop_mapped_pages(vectors: np.ndarray) -> None:
+    """Unmap the pages of a read-only memmapped store that a pass has touched.
+
+    They stay in the page cache (the next read is not a disk read), but no longer count
+    in this process's resident set: without this, building from a 1 GB store leaves the
+    whole file resident in the builder (its peak RSS grew by the store's size) and a store
+    larger than RAM would be held by the build until the kernel reclaims it. Only for
+    ``mode="r"`` maps (``MAP_SHARED``, nothing private to lose); a no-op for arrays.
+    """
+    mapping = getattr(vectors, "_mmap", None)  # numpy's mmap.mmap behind an np.memmap
+    if isinstance(vectors, np.memmap) and vectors.mode == "r" and mapping is not None:
+        mapping.madvise(mmap.MADV_DONTNEED)
+
+
 def _chunks(vectors: np.ndarray) -> Iterator[tuple[int, np.ndarray]]:
     """``(start, rows)`` slices of about ``_CHUNK_BYTES`` float32 data each."""
     step = max(1, _CHUNK_BYTES // (4 * vectors.shape[1]))
@@ -365,11 +453,11 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
     return meta
 
 
-def _read_faiss(path: Path, meta: dict[str, Any]) -> faiss.Index:
+def _read_faiss(path: Path, meta: dict[str, Any], mmap: bool = False) -> faiss.Index:
     if not path.is_file():
         raise SemlocInputError(f"{path}: faiss index file not found")
     try:
-        index = faiss.read_index(str(path))
+        index = faiss.read_index(str(path), faiss.IO_FLAG_MMAP_IFC if mmap else 0)
     except RuntimeError as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "unreadable"
         raise SemlocInputError(f"{path}: corrupt or unreadable faiss index ({reason})") from None
