@@ -212,9 +212,19 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def _cmd_extract(args: argparse.Namespace) -> None:
+    if args.merge:
+        from semloc.descriptors.shards import merge_shards
+
+        for store in merge_shards(args.merge, ensure_writable_dir(Path(args.out))):
+            print(store)
+        return
+    if not (args.ckpt and args.data):
+        raise SemlocInputError("extract needs --ckpt and --data (or --merge SHARD_DIR...)")
+    from semloc.descriptors.shards import Shard
     from semloc.models.checkpoint import read_checkpoint
     from semloc.tasks.extract import extract_store
 
+    shard = Shard.parse(args.shard) if args.shard else None
     read_checkpoint(Path(args.ckpt), mmap=True)  # a bad checkpoint creates no output folder
     out = ensure_writable_dir(Path(args.out))
     stores = extract_store(
@@ -227,6 +237,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
         batch_size=args.batch_size,
         precision=args.precision,
         num_workers=args.num_workers,
+        shard=shard,
     )
     for store in stores:
         print(store)
@@ -476,9 +487,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("extract", help="descriptor stores of a trained model, one per traversal")
-    p.add_argument("--ckpt", required=True, help="checkpoint of a PlaceRecognitionModule")
-    p.add_argument("--data", required=True, help="dataset folder (any reader)")
+    p.add_argument("--ckpt", help="checkpoint of a PlaceRecognitionModule")
+    p.add_argument("--data", help="dataset folder (any reader)")
     p.add_argument("--out", required=True, help="folder of the stores")
+    p.add_argument("--shard", default=None, help="i/N: describe the i-th of N slices only")
+    p.add_argument(
+        "--merge", nargs="+", default=None, metavar="DIR", help="merge the shards in these folders"
+    )
     p.add_argument("--traversal", default=None)
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--role", choices=["database", "query"], default=None)

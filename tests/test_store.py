@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from semloc.cli import main
 from semloc.data.datasets import GeoImageDataset, build_transform
 from semloc.data.readers import read_dataset
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
@@ -296,3 +297,28 @@ def test_evaluate_scores_a_checkpoint_as_its_plain_network_ranks(tiny, checkpoin
     found = exact_search(_direct(module, queries), _direct(module, database), k=5)
     expected = evaluate(found.indices, queries, database, ns=(1, 5))["recall@N"]
     assert recall["1"] == pytest.approx(expected[1]) and recall["5"] == pytest.approx(expected[5])
+
+
+def test_sharded_extraction_merges_into_the_single_run_store(tiny, checkpoint, tmp_path, capsys):
+    path, _ = checkpoint
+    base = ["extract", "--ckpt", str(path), "--data", str(tiny), "--split", "val"]
+    base += ["--batch-size", "4"]
+    assert main([*base, "--out", str(tmp_path / "whole")]) == 0
+    for i in range(3):  # three "machines", each its own folder
+        assert main([*base, "--shard", f"{i}/3", "--out", str(tmp_path / f"part{i}")]) == 0
+    shard = DescriptorStore.open(tmp_path / "part1" / "night.shard-1-of-3")
+    n = len(DescriptorStore.open(tmp_path / "whole" / "night"))
+    assert shard.meta["shard"] == {"index": 1, "count": 3, "rows": [n // 3, 2 * n // 3], "of": n}
+    parts = [str(tmp_path / f"part{i}") for i in (2, 0, 1)]  # in any order
+    assert main(["extract", "--merge", *parts, "--out", str(tmp_path / "merged")]) == 0
+    for sidecar in sorted((tmp_path / "whole").glob("*.json")):
+        whole = DescriptorStore.open(sidecar)
+        merged = DescriptorStore.open(tmp_path / "merged" / sidecar.name)
+        assert merged.meta == whole.meta  # same rows, model, image pipeline, order
+        np.testing.assert_allclose(merged.vectors, whole.vectors, rtol=0, atol=1e-6)
+
+    capsys.readouterr()
+    assert main(["extract", "--merge", *parts[:2], "--out", str(tmp_path / "m2")]) == 2
+    assert "are not all 3 shards of it" in capsys.readouterr().err
+    assert main([*base, "--shard", "3/3", "--out", str(tmp_path / "bad")]) == 2
+    assert "expected i/N with 0 <= i < N, got '3/3'" in capsys.readouterr().err

@@ -37,6 +37,7 @@ from semloc.data.datamodule import GeoDataModule
 from semloc.data.loading import AUTO, Workers, loader_options
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
+from semloc.descriptors.shards import SHARD_KEY, Shard
 from semloc.descriptors.store import DescriptorStoreWriter, is_complete_store, store_files
 from semloc.errors import require_file
 from semloc.models.checkpoint import read_checkpoint
@@ -155,11 +156,23 @@ def _extract_one(
     out: Path,
     meta: dict[str, Any],
     progress: Progress,
+    shard: Shard | None = None,
 ) -> Path:
-    """Write (or resume, or keep when already complete) the store of one traversal."""
+    """Write (or resume, or keep when already complete) the store of one traversal, or of
+    its ``shard`` (:mod:`semloc.descriptors.shards`)."""
     name = table.traversals[0]
+    meta = {**meta, "traversal": name}
+    if shard is not None:
+        rows = shard.rows(len(table))
+        meta[SHARD_KEY] = shard.record(len(table))
+        name = shard.store_name(name)
+        if not rows:  # more shards than rows: an empty store, so that the merge finds it
+            meta["paths"] = []
+            with DescriptorStoreWriter(out / name, 0, dim, meta):
+                return store_files(out / name)[0]
+        table = table.subset(list(rows))
     npy_path, _ = store_files(out / name)
-    meta = {**meta, "traversal": name, "paths": table.paths()}
+    meta["paths"] = table.paths()
     if is_complete_store(npy_path, dim, meta):
         return npy_path
     dataset = datamodule.dataset(table)
@@ -189,6 +202,7 @@ def extract_store(
     precision: Precision = "fp32",
     optimised: bool = True,
     num_workers: Workers = AUTO,
+    shard: Shard | None = None,
 ) -> list[Path]:
     """Embed the selected images of ``data`` with ``checkpoint``; one store per traversal.
 
@@ -210,6 +224,9 @@ def extract_store(
             difference.
         num_workers: DataLoader workers decoding images, or ``auto`` for this machine
             (:mod:`semloc.data.loading`), whatever the training run used.
+        shard: describe only this contiguous slice of each traversal, into
+            ``<traversal>.shard-<i>-of-<N>`` (merged by
+            :func:`~semloc.descriptors.shards.merge_shards`).
 
     Returns the ``.npy`` paths, in traversal order. Runs on CUDA when available.
     """
@@ -233,7 +250,7 @@ def extract_store(
         inference_mode(module.net, precision, optimised) as run,
         Progress(*columns, console=Console(stderr=True), disable=not progress) as bar,
     ):
-        return [_extract_one(run, dim, datamodule, t, out, meta, bar) for t in tables]
+        return [_extract_one(run, dim, datamodule, t, out, meta, bar, shard) for t in tables]
 
 
 def checkpoint_describer(checkpoint: str | Path, precision: Precision = "fp32") -> TableDescriber:
