@@ -10,6 +10,7 @@ import pytest
 from semloc.cli import INDEX_KINDS, main
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
+from semloc.retrieval import index as index_module
 from semloc.retrieval.index import (
     INDEX_FILE,
     KINDS,
@@ -243,3 +244,11 @@ def test_cli_builds_and_searches_mmap_with_params(tmp_path, capsys):
 
 def test_cli_index_kinds_match_the_library():
     assert INDEX_KINDS == KINDS
+
+
+def test_training_sample_of_a_memmapped_store_is_gathered_chunk_by_chunk(tmp_path, monkeypatch):
+    store = _store(tmp_path / "db", _clustered(1000, 16))
+    monkeypatch.setattr(index_module, "_CHUNK_BYTES", 64 * 100)  # 100 rows per chunk
+    rows = np.sort(np.random.default_rng(0).choice(1000, size=300, replace=False))
+    sample = index_module._sample_rows(store.vectors, 300)
+    np.testing.assert_array_equal(sample, np.asarray(store.vectors)[rows])

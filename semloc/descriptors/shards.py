@@ -94,8 +94,7 @@ def _whole_meta(traversal: str, shards: list[DescriptorStore]) -> dict[str, Any]
     for store in shards[1:]:
         if described(store) != first:
             raise SemlocInputError(
-                f"{store.path}: described by another model or image pipeline than "
-                f"{shards[0].path}"
+                f"{store.path}: described by another model or image pipeline than {shards[0].path}"
             )
     paths = [p for store in shards for p in store.paths]
     meta = {k: v for k, v in shards[0].meta.items() if k not in (SHARD_KEY, "dim", "count")}

@@ -396,7 +396,6 @@ def _train_ivf(result: DescriptorIndex, vectors: np.ndarray, params: dict[str, i
     codes = 2 ** params["nbits"] if "nbits" in params else 0
     cap = _MAX_TRAIN_PER_CENTROID * max(params["nlist"], codes)
     sample = result._prepare(_sample_rows(vectors, cap), "database descriptors", 0)
-    _drop_mapped_pages(vectors)
     result.index.train(sample)
 
 
@@ -416,11 +415,20 @@ def _project(pca: PCAProjection | None, x: np.ndarray) -> np.ndarray:
 
 
 def _sample_rows(vectors: np.ndarray, cap: int) -> np.ndarray:
-    """All rows when there are at most ``cap``, else ``cap`` rows drawn with seed 0, in order."""
+    """All rows when there are at most ``cap``, else ``cap`` rows drawn with seed 0, in order.
+
+    Gathered one :func:`_chunks` slice at a time, its mapped pages dropped after each: a
+    sample spread over a memmapped store touches nearly every page of it.
+    """
     if len(vectors) <= cap:
         return vectors[:]
     rows = np.sort(np.random.default_rng(0).choice(len(vectors), size=cap, replace=False))
-    return vectors[rows]
+    sample = np.empty((cap, vectors.shape[1]), dtype=vectors.dtype)
+    for start, chunk in _chunks(vectors):
+        lo, hi = np.searchsorted(rows, [start, start + len(chunk)])
+        sample[lo:hi] = chunk[rows[lo:hi] - start]
+        _drop_mapped_pages(vectors)
+    return sample
 
 
 def _drop_mapped_pages(vectors: np.ndarray) -> None:
