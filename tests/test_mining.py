@@ -125,6 +125,31 @@ def test_configuration_errors():
         HardNegativeMiner(db, queries, candidate_pool=5)
 
 
+def test_a_float16_cache_halves_the_memory_and_mines_the_float16_vectors_hardest(monkeypatch):
+    """Distances of a float16 cache are float32 distances of the stored halves, computed a
+    bounded number of rows at a time (2 here, to cross chunk boundaries)."""
+    import semloc.training.mining as mining
+
+    monkeypatch.setattr(mining, "DISTANCE_ROWS", 2)
+    db, queries, db_desc, q_desc = _map()
+    full = HardNegativeMiner(db, queries, tns_m=TNS_M, n_negatives=10)
+    half = HardNegativeMiner(db, queries, tns_m=TNS_M, n_negatives=10, cache_dtype="float16")
+    for miner in (full, half):
+        miner.refresh(db_desc, q_desc)
+    assert half.cache_bytes * 2 == full.cache_bytes == (60 + 14) * 16 * 4
+    metres = pairwise_haversine(queries, db)
+    db16, q16 = db_desc.astype(np.float16), q_desc.astype(np.float16)
+    same = 0
+    for a, b in zip(full.mine(full.usable_queries), half.mine(half.usable_queries), strict=True):
+        eligible = np.flatnonzero(metres[b.query] > TNS_M)
+        d2 = _brute_force_sq(q16[b.query], db16[eligible])
+        assert b.negatives.tolist() == eligible[np.argsort(d2)[:10]].tolist()
+        same += set(a.negatives.tolist()) == set(b.negatives.tolist())
+    assert same >= 10  # of 12 queries: float16 rounding rarely changes the hardest ten
+    with pytest.raises(SemlocInputError, match="cache_dtype 'int8'"):
+        HardNegativeMiner(db, queries, cache_dtype="int8")
+
+
 def test_state_dict_round_trip_resumes_with_identical_negatives():
     db, queries, db_desc, q_desc = _map()
     kwargs = dict(tns_m=TNS_M, n_negatives=4, candidate_pool=8, seed=7)

@@ -490,6 +490,8 @@ def _fit_error(capsys, monkeypatch, tmp_path, *arguments: str) -> str:
         ("--model.init_args.margin=0", "model.init_args.margin: expected a finite number > 0"),
         ("--data.image_size=[0,0]", "data.image_size: expected a list of 2 values, each an"),
         ("--data.batch_size=0", "data.batch_size: expected an integer >= 1, got 0"),
+        ("--data.num_workers=many", "data.num_workers"),
+        ("--model.init_args.cache_dtype=int8", "model.init_args.cache_dtype"),
         ("--trainer.default_root_dir=/proc/semloc", "trainer.default_root_dir: /proc/semloc"),
     ],
 )

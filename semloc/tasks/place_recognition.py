@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import cast
+from typing import Literal, cast
 
 import torch
 
 from semloc.data.datamodule import GeoDataModule, attached_datamodule
-from semloc.errors import Check, SemlocInputError, check_fields, integer, optional
+from semloc.errors import Check, SemlocInputError, check_fields, integer, one_of, optional
 from semloc.io import write_with_atomic
 from semloc.models import (
     build_place_recognition_net,
@@ -29,7 +29,13 @@ from semloc.models import (
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
 from semloc.training.losses import triplet_ranking_loss
-from semloc.training.mining import HardNegativeMiner, MinedTuple, PositiveMode, compute_descriptors
+from semloc.training.mining import (
+    CACHE_DTYPES,
+    HardNegativeMiner,
+    MinedTuple,
+    PositiveMode,
+    compute_descriptors,
+)
 
 MINER_KEY = "semloc_miner"
 PLACE_RECOGNITION_RANGES: dict[str, Check] = {
@@ -38,6 +44,7 @@ PLACE_RECOGNITION_RANGES: dict[str, Check] = {
     "num_clusters": integer(1, MAX_CLUSTERS),
     "cache_refresh": integer(1),
     "candidate_pool": optional(integer(1)),
+    "cache_dtype": one_of(*CACHE_DTYPES),
     "centroid_images": integer(1),
     "centroid_features_per_image": integer(1),
     "pca_dim": optional(integer(1)),
@@ -63,6 +70,8 @@ class PlaceRecognitionModule(RetrievalTask):
         n_negatives: hard negatives per tuple (10).
         cache_refresh: recompute the descriptor cache every this many queries (1000).
         candidate_pool: mine among this many random negatives (+ previous) per query.
+        cache_dtype: ``float32`` or ``float16`` storage of the mining cache (half the
+            memory; see :mod:`semloc.training.mining`).
         centroids_cache: file where k-means centroids are cached between runs.
         centroid_images, centroid_features_per_image: k-means sample (500 × 100).
         allow_uninitialised: train from random centroids (normally refused).
@@ -88,6 +97,7 @@ class PlaceRecognitionModule(RetrievalTask):
         n_negatives: int = 10,
         cache_refresh: int = 1000,
         candidate_pool: int | None = None,
+        cache_dtype: Literal["float32", "float16"] = "float32",
         centroids_cache: str | None = None,
         centroid_images: int = 500,
         centroid_features_per_image: int = 100,
@@ -120,6 +130,7 @@ class PlaceRecognitionModule(RetrievalTask):
             n_negatives=hp.n_negatives,
             candidate_pool=hp.candidate_pool,
             seed=hp.seed,
+            cache_dtype=hp.cache_dtype,
         )
         if not len(self.miner.usable_queries):
             raise SemlocInputError(

@@ -18,6 +18,13 @@ frequency"), see :meth:`HardNegativeMiner.refresh` and :func:`compute_descriptor
 With ``candidate_pool=P`` only P random eligible negatives plus the query's previous
 hard negatives are ranked (the reference implementation samples 1000), which bounds
 the cost on large maps and adds variety.
+
+The cache holds every training database and query descriptor: ``n x D x 4`` bytes in
+float32, 6.55 GB for 100,000 images of 16,384-d (the thesis's PCA size), 8.19 GB at
+20,480-d. ``cache_dtype="float16"`` halves that (3.28 GB / 4.10 GB); distances are then
+computed in float32 from the stored halves, :data:`DISTANCE_ROWS` database rows at a
+time, so no float32 copy of the cache is made. Rounding to float16 (relative 5e-4) can
+reorder negatives whose distances are that close; float32 stays the default.
 """
 
 from __future__ import annotations
@@ -37,6 +44,9 @@ from semloc.models.inference import batch_images, inference_mode
 
 PositiveMode = Literal["gps_nearest", "descriptor_nearest"]
 POSITIVE_MODES = ("gps_nearest", "descriptor_nearest")
+CACHE_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+DISTANCE_ROWS = 4096
+"""Database rows upcast to float32 at a time by a float16 cache (64 MB at 4,096-d)."""
 
 
 class MinedTuple(NamedTuple):
@@ -84,7 +94,13 @@ class HardNegativeMiner:
         n_negatives: int = 10,
         candidate_pool: int | None = None,
         seed: int = 0,
+        cache_dtype: str = "float32",
     ) -> None:
+        if cache_dtype not in CACHE_DTYPES:
+            raise SemlocInputError(
+                f"cache_dtype {cache_dtype!r}: expected one of {', '.join(CACHE_DTYPES)}"
+            )
+        self.cache_dtype = CACHE_DTYPES[cache_dtype]
         self._db_latlon = _latlon(db_latlon, "db_latlon")
         self._query_latlon = _latlon(query_latlon, "query_latlon")
         if positive_mode not in POSITIVE_MODES:
@@ -143,7 +159,8 @@ class HardNegativeMiner:
     def refresh(
         self, db_descriptors: Tensor | ArrayLike, query_descriptors: Tensor | ArrayLike
     ) -> None:
-        """Store freshly computed descriptors of all database and query images (float32, CPU)."""
+        """Store freshly computed descriptors of all database and query images (CPU, in
+        :attr:`cache_dtype`)."""
         db = _descriptors(db_descriptors, len(self._db_latlon), "database descriptors")
         queries = _descriptors(query_descriptors, len(self._query_latlon), "query descriptors")
         if db.shape[1] != queries.shape[1]:
@@ -164,9 +181,24 @@ class HardNegativeMiner:
         )
         return not self.has_cache or count >= cache_refresh
 
+    @property
+    def cache_bytes(self) -> int:
+        """Bytes the cached descriptors take (database and queries)."""
+        cached = [t for t in (self._db, self._queries) if t is not None]
+        return sum(t.numel() * t.element_size() for t in cached)
+
     def _set_cache(self, db: Tensor | None, queries: Tensor | None) -> None:
-        self._db, self._queries = db, queries
-        self._db_sq_norms = None if db is None else db.pow(2).sum(1)
+        """Keep the descriptors in :attr:`cache_dtype`; norms (n floats) stay float32, from
+        the stored values, so that distances are those of the cached vectors."""
+        if db is None or queries is None:
+            self._db = self._queries = self._db_sq_norms = None
+            return
+        self._db, self._queries = db.to(self.cache_dtype), queries.to(self.cache_dtype)
+        if self._db.dtype == torch.float32:
+            self._db_sq_norms = self._db.pow(2).sum(1)
+        else:
+            chunks = self._db.split(DISTANCE_ROWS)
+            self._db_sq_norms = torch.cat([chunk.float().pow(2).sum(1) for chunk in chunks])
 
     # ---------------------------------------------------------------- mining
 
@@ -205,10 +237,14 @@ class HardNegativeMiner:
         (all rows when None, without copying the cache)."""
         assert self._db is not None and self._db_sq_norms is not None  # mine() checks the cache
         assert self._queries is not None
-        q = self._queries[query]
+        q = self._queries[query].float()
         db = self._db if rows is None else self._db[torch.from_numpy(rows)]
         norms = self._db_sq_norms if rows is None else self._db_sq_norms[torch.from_numpy(rows)]
-        return (norms - 2 * (db @ q) + q @ q).clamp_min_(0).numpy()
+        if db.dtype == torch.float32:
+            dots = db @ q
+        else:  # float16 cache: float32 products, a bounded float32 copy at a time
+            dots = torch.cat([chunk.float() @ q for chunk in db.split(DISTANCE_ROWS)])
+        return (norms - 2 * dots + q @ q).clamp_min_(0).numpy()
 
     def _positive(self, query: int) -> int:
         candidates = self._positive_candidates[query]
