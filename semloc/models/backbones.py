@@ -114,6 +114,46 @@ class Backbone(nn.Sequential):
     def layer_names(self) -> tuple[str, ...]:
         return tuple(self._layer_modules)
 
+    def _modules_in_order(self) -> list[nn.Module]:
+        """The modules ``forward`` runs one after the other: plain ``nn.Sequential``
+        containers opened, each named layer's modules kept whole."""
+        layers = {id(m) for modules in self._layer_modules.values() for m in modules}
+
+        def opened(module: nn.Module) -> list[nn.Module]:
+            if type(module) is nn.Sequential and id(module) not in layers:
+                return [m for child in module for m in opened(child)]
+            return [module]
+
+        return [m for child in self for m in opened(child)]
+
+    @property
+    def frozen_prefix_length(self) -> int:
+        """How many of the modules run in order (:meth:`_modules_in_order`) only the frozen
+        layers and the parameter-free modules before the first trainable one make up: the
+        part whose output, in eval mode, is a fixed function of the image, so that it can
+        be computed once and cached (0 when nothing is frozen)."""
+        if not self.frozen_layers:
+            return 0
+        trainable = self.layer_names[len(self.frozen_layers) :]
+        modules = self._modules_in_order()
+        if not trainable:
+            return len(modules)
+        first = self._layer_modules[trainable[0]][0]
+        return next(i for i, module in enumerate(modules) if module is first)
+
+    def frozen_prefix(self, images: Tensor) -> Tensor:
+        """The output of the frozen prefix (:attr:`frozen_prefix_length`) for [0, 1] images."""
+        x = (images - self.input_mean) / self.input_std
+        for module in self._modules_in_order()[: self.frozen_prefix_length]:
+            x = module(x)
+        return x
+
+    def trainable_suffix(self, prefix: Tensor) -> Tensor:
+        """The rest of the backbone on :meth:`frozen_prefix` output: ``forward`` in two parts."""
+        for module in self._modules_in_order()[self.frozen_prefix_length :]:
+            prefix = module(prefix)
+        return prefix
+
     def layer_parameters(self, layer_name: str) -> list[nn.Parameter]:
         """The parameters of one named layer."""
         self._require_layer(layer_name)

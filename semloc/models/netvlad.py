@@ -210,7 +210,11 @@ class PlaceRecognitionNet(nn.Module):
         return self.projection.d_out if self.projection is not None else self.netvlad.output_dim
 
     def forward(self, images: Tensor) -> Tensor:
-        descriptors = self.netvlad(self.backbone(images))
+        return self.head(self.backbone(images))
+
+    def head(self, features: Tensor) -> Tensor:
+        """NetVLAD (and the projection) on the backbone's local features."""
+        descriptors = self.netvlad(features)
         return self.projection(descriptors) if self.projection is not None else descriptors
 
     def check_initialised(self, allow_uninitialised: bool = False) -> None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Literal, cast
+from typing import Literal
 
 import torch
 
@@ -36,6 +36,7 @@ from semloc.training.mining import (
     PositiveMode,
     compute_descriptors,
 )
+from semloc.training.tuple_inputs import Row, TupleInputs
 
 MINER_KEY = "semloc_miner"
 PLACE_RECOGNITION_RANGES: dict[str, Check] = {
@@ -45,6 +46,7 @@ PLACE_RECOGNITION_RANGES: dict[str, Check] = {
     "cache_refresh": integer(1),
     "candidate_pool": optional(integer(1)),
     "cache_dtype": one_of(*CACHE_DTYPES),
+    "frozen_cache_mb": integer(0),
     "centroid_images": integer(1),
     "centroid_features_per_image": integer(1),
     "pca_dim": optional(integer(1)),
@@ -72,6 +74,10 @@ class PlaceRecognitionModule(RetrievalTask):
         candidate_pool: mine among this many random negatives (+ previous) per query.
         cache_dtype: ``float32`` or ``float16`` storage of the mining cache (half the
             memory; see :mod:`semloc.training.mining`).
+        distinct_images: run each distinct image of a step once (the loss is unchanged;
+            trainable batch norms see each image once; :mod:`semloc.training.tuple_inputs`).
+        frozen_cache_mb: keep the frozen layers' output per training image, up to this
+            many MB (0: off; ignored when the training images are augmented).
         centroids_cache: file where k-means centroids are cached between runs.
         centroid_images, centroid_features_per_image: k-means sample (500 × 100).
         allow_uninitialised: train from random centroids (normally refused).
@@ -98,6 +104,8 @@ class PlaceRecognitionModule(RetrievalTask):
         cache_refresh: int = 1000,
         candidate_pool: int | None = None,
         cache_dtype: Literal["float32", "float16"] = "float32",
+        distinct_images: bool = False,
+        frozen_cache_mb: int = 0,
         centroids_cache: str | None = None,
         centroid_images: int = 500,
         centroid_features_per_image: int = 100,
@@ -141,7 +149,11 @@ class PlaceRecognitionModule(RetrievalTask):
             self.miner.load_state_dict(self._pending_miner_state)
             self._pending_miner_state = None
         dm = attached_datamodule(self.trainer)
-        self._train_data = (dm.dataset(queries, train=True), dm.dataset(database, train=True))
+        datasets = {"query": dm.dataset(queries, train=True)}
+        datasets["database"] = dm.dataset(database, train=True)
+        augmenting = dm.hparams.augment not in (False, "none")  # a fixed image is needed
+        cache_mb = 0 if augmenting else self.hparams.frozen_cache_mb
+        self._tuple_inputs = TupleInputs(datasets, cache_mb, self.hparams.distinct_images)
 
     def on_fit_start(self) -> None:
         """Cluster centroids (after any checkpoint restore), then refuse random ones."""
@@ -223,20 +235,18 @@ class PlaceRecognitionModule(RetrievalTask):
             reduce_fx="sum",
         )
 
-    def _tuple_images(self, tuples: list[MinedTuple]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Images of [queries; positives; negatives (B×N, padded)] and the (B, N) mask."""
-        q_data, db_data = self._train_data
+    def _tuple_rows(self, tuples: list[MinedTuple]) -> tuple[list[Row], torch.Tensor]:
+        """Rows of [queries; positives; negatives (B×N, padded)] and the (B, N) mask."""
         n = max(len(t.negatives) for t in tuples)
         mask = torch.zeros(len(tuples), n, dtype=torch.bool)
         negatives = []
         for i, t in enumerate(tuples):
             mask[i, : len(t.negatives)] = True
-            padded = list(t.negatives) + [t.negatives[0]] * (n - len(t.negatives))
-            negatives += padded
-        rows = [q_data[t.query] for t in tuples] + [db_data[t.positive] for t in tuples]
-        rows += [db_data[int(j)] for j in negatives]
-        images = [cast(torch.Tensor, r["image"]) for r in rows]  # rows: {"image", "index"}
-        return torch.stack(images).to(self.device), mask.to(self.device)
+            negatives += list(t.negatives) + [t.negatives[0]] * (n - len(t.negatives))
+        rows: list[Row] = [("query", t.query) for t in tuples]
+        rows += [("database", t.positive) for t in tuples]
+        rows += [("database", int(j)) for j in negatives]
+        return rows, mask.to(self.device)
 
     def training_step(self, batch: torch.Tensor, batch_idx: int) -> torch.Tensor | None:
         assert self.miner is not None, "setup('fit') creates the miner"
@@ -247,8 +257,8 @@ class PlaceRecognitionModule(RetrievalTask):
         if not picked:
             return None
         tuples = self.miner.mine(picked)
-        images, mask = self._tuple_images(tuples)
-        desc = self.net(images)
+        rows, mask = self._tuple_rows(tuples)
+        desc = self._tuple_inputs.descriptors(self.net, rows)
         b = len(tuples)
         loss = triplet_ranking_loss(
             desc[:b],

@@ -1,0 +1,116 @@
+"""Training throughput: the thesis's training step against the fast path, in one run.
+
+    python scripts/bench_training.py [--epochs 2] [--work runs/bench-training]
+
+Each variant trains LD-VL on SynthTown ``small`` (``configs/netvlad/synthtown_rgb.yaml``:
+MobileNetV2 + NetVLAD 64 at 120x160, trainable from stage5, 4 tuples of 10 negatives a
+step, seed 0) for the same ``--epochs`` with ``semloc fit``, differing only in:
+
+- ``old``: every image of every tuple decoded and run through the whole network;
+- ``distinct``: each distinct image of a step run once (``distinct_images``);
+- ``frozen_cache``: the frozen layers' output (stem..stage4) kept per image
+  (``frozen_cache_mb``), every image of every tuple run through the trainable rest;
+- ``new``: both.
+
+Tuples/s: training tuples over training seconds (``train/tuples`` / ``train/epoch_s``,
+summed over the epochs: decoding, forward, backward and the mining-cache refreshes;
+validation excluded), and the validation Recall@1/5 of the last epoch. A variant whose
+TensorBoard events exist in ``--work`` is not trained again.
+Writes benchmarks/results/training.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import torch
+
+from semloc.cli import main as semloc_main
+from semloc.io import write_json_atomic
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
+CACHE_MB = 2048
+VARIANTS = {
+    "old": {"distinct_images": False, "frozen_cache_mb": 0},
+    "distinct": {"distinct_images": True, "frozen_cache_mb": 0},
+    "frozen_cache": {"distinct_images": False, "frozen_cache_mb": CACHE_MB},
+    "new": {"distinct_images": True, "frozen_cache_mb": CACHE_MB},
+}
+
+
+def train(name: str, settings: dict, work: Path, epochs: int) -> Path:
+    """The TensorBoard run folder of variant ``name`` (trained unless it exists)."""
+    run = work / name / "version_0"
+    if any(run.glob("events.out.tfevents.*")):
+        return run
+    args = ["fit", "--config", str(CONFIG), f"--trainer.max_epochs={epochs}"]
+    args += [f"--trainer.default_root_dir={work / name}"]
+    logger = "--trainer.logger.init_args"
+    args += [f"{logger}.save_dir={work}", f"{logger}.name={name}", f"{logger}.version=0"]
+    args += [f"--model.init_args.{key}={value}" for key, value in settings.items()]
+    args += [f"--model.init_args.centroids_cache={work / 'centroids.pt'}"]
+    if semloc_main(args) != 0:
+        raise SystemExit(f"training variant {name} failed")
+    return run
+
+
+def scalars(run: Path) -> dict[str, list[float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    events.Reload()
+    return {tag: [e.value for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+
+
+def summary(run: Path) -> dict[str, float]:
+    logged = scalars(run)
+    seconds, tuples = sum(logged["train/epoch_s"]), sum(logged["train/tuples"])
+    return {
+        "tuples_per_s": round(tuples / seconds, 3),
+        "train_s": round(seconds, 1),
+        "tuples": int(tuples),
+        "cache_refresh_s": round(sum(logged.get("train/cache_refresh_s", [0.0])), 1),
+        "val_recall@1": round(logged["val/recall@1"][-1], 4),
+        "val_recall@5": round(logged["val/recall@5"][-1], 4),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--epochs", type=int, default=2)
+    parser.add_argument("--work", type=Path, default=REPO / "runs" / "bench-training")
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/training.json")
+    args = parser.parse_args()
+    results = {}
+    for name, settings in VARIANTS.items():
+        results[name] = {**summary(train(name, settings, args.work, args.epochs)), **settings}
+        print(f"{name:<14} {results[name]}")
+    old = results["old"]
+    payload = {
+        "benchmark": "training",
+        "command": " ".join(["python", *sys.argv]),
+        "config": str(CONFIG.relative_to(REPO)),
+        "epochs": args.epochs,
+        "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads",
+        "old": old,
+        "new": results["new"],
+        "changes": {k: v for k, v in results.items() if k not in ("old", "new")},
+        "speedup_vs_old": {
+            k: round(v["tuples_per_s"] / old["tuples_per_s"], 2) for k, v in results.items()
+        },
+        "recall@1_change_vs_old": {
+            k: round(v["val_recall@1"] - old["val_recall@1"], 4) for k, v in results.items()
+        },
+    }
+    write_json_atomic(args.out, payload)
+    print(f"speed-up vs old: {payload['speedup_vs_old']} -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
