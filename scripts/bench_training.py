@@ -10,7 +10,9 @@ step, seed 0) for the same ``--epochs`` with ``semloc fit``, differing only in:
 - ``distinct``: each distinct image of a step run once (``distinct_images``);
 - ``frozen_cache``: the frozen layers' output (stem..stage4) kept per image
   (``frozen_cache_mb``), every image of every tuple run through the trainable rest;
-- ``new``: both.
+- ``new``: both;
+- ``new_skip``: both, and tuples with zero loss on the mining cache left out of the step
+  (``skip_easy_tuples``: no forward, no backward).
 
 Tuples/s: training tuples over training seconds (``train/tuples`` / ``train/epoch_s``,
 summed over the epochs: decoding, forward, backward and the mining-cache refreshes;
@@ -39,6 +41,7 @@ VARIANTS = {
     "distinct": {"distinct_images": True, "frozen_cache_mb": 0},
     "frozen_cache": {"distinct_images": False, "frozen_cache_mb": CACHE_MB},
     "new": {"distinct_images": True, "frozen_cache_mb": CACHE_MB},
+    "new_skip": {"distinct_images": True, "frozen_cache_mb": CACHE_MB, "skip_easy_tuples": True},
 }
 
 
@@ -74,6 +77,7 @@ def summary(run: Path) -> dict[str, float]:
         "train_s": round(seconds, 1),
         "tuples": int(tuples),
         "cache_refresh_s": round(sum(logged.get("train/cache_refresh_s", [0.0])), 1),
+        "skipped_tuples": int(sum(logged.get("train/skipped_tuples", [0.0]))),
         "val_recall@1": round(logged["val/recall@1"][-1], 4),
         "val_recall@5": round(logged["val/recall@5"][-1], 4),
     }
@@ -100,6 +104,7 @@ def main() -> int:
         "old": old,
         "new": results["new"],
         "changes": {k: v for k, v in results.items() if k not in ("old", "new")},
+        "skipped_tuples": results["new_skip"].get("skipped_tuples"),
         "speedup_vs_old": {
             k: round(v["tuples_per_s"] / old["tuples_per_s"], 2) for k, v in results.items()
         },

@@ -150,6 +150,21 @@ def test_a_float16_cache_halves_the_memory_and_mines_the_float16_vectors_hardest
         HardNegativeMiner(db, queries, cache_dtype="int8")
 
 
+def test_cached_losses_are_eq_3_4_on_the_cached_descriptors(setup):
+    from semloc.training.losses import triplet_ranking_loss
+
+    miner, _, _, db_desc, q_desc = setup
+    tuples = miner.mine(miner.usable_queries)
+    for margin in (0.1, 50.0):  # some tuples easy, then none
+        cached = miner.cached_losses(tuples, margin)
+        for t, loss in zip(tuples, cached, strict=True):
+            q, p = torch.from_numpy(q_desc[[t.query]]), torch.from_numpy(db_desc[[t.positive]])
+            n = torch.from_numpy(db_desc[t.negatives])[None]
+            expected = triplet_ranking_loss(q, p, n, margin, reduction="sum")
+            assert loss == pytest.approx(float(expected), rel=1e-4, abs=1e-4)
+    assert (miner.cached_losses(tuples, 50.0) > 0).all()
+
+
 def test_state_dict_round_trip_resumes_with_identical_negatives():
     db, queries, db_desc, q_desc = _map()
     kwargs = dict(tns_m=TNS_M, n_negatives=4, candidate_pool=8, seed=7)

@@ -147,3 +147,15 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
         out = module.net(images)
     assert out.shape == (3, 8)
     torch.testing.assert_close(out.norm(dim=1), torch.ones(3))
+
+
+def test_the_fast_training_path_fits_and_skips_only_easy_tuples(tiny, tmp_path):
+    """distinct_images + frozen_cache_mb + skip_easy_tuples train as the plain path does:
+    every mined tuple is counted, the easy ones are left out, and recall is logged."""
+    runs = tmp_path / "runs"
+    fast = ["--model.init_args.distinct_images=true", "--model.init_args.frozen_cache_mb=64"]
+    assert _fit(tiny, runs, 2, *fast, "--model.init_args.skip_easy_tuples=true") == 0
+    scalars = _scalars(runs / "synthtown_rgb" / "version_0")
+    tuples, skipped = sum(scalars["train/tuples"]), sum(scalars["train/skipped_tuples"])
+    assert tuples > 0 and 0 <= skipped <= tuples
+    assert len(scalars["val/recall@5"]) == 2 and all(0 <= r <= 1 for r in scalars["val/recall@5"])

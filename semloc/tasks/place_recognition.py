@@ -78,6 +78,10 @@ class PlaceRecognitionModule(RetrievalTask):
             trainable batch norms see each image once; :mod:`semloc.training.tuple_inputs`).
         frozen_cache_mb: keep the frozen layers' output per training image, up to this
             many MB (0: off; ignored when the training images are augmented).
+        skip_easy_tuples: leave out of the step the tuples whose loss is zero on the
+            mining cache (no forward, no backward); the loss stays the mean over all
+            mined tuples. The cache may be stale since its last refresh: a tuple that
+            became hard since then is skipped until the next one.
         centroids_cache: file where k-means centroids are cached between runs.
         centroid_images, centroid_features_per_image: k-means sample (500 × 100).
         allow_uninitialised: train from random centroids (normally refused).
@@ -106,6 +110,7 @@ class PlaceRecognitionModule(RetrievalTask):
         cache_dtype: Literal["float32", "float16"] = "float32",
         distinct_images: bool = False,
         frozen_cache_mb: int = 0,
+        skip_easy_tuples: bool = False,
         centroids_cache: str | None = None,
         centroid_images: int = 500,
         centroid_features_per_image: int = 100,
@@ -256,7 +261,16 @@ class PlaceRecognitionModule(RetrievalTask):
         picked = [int(q) for q in batch if int(q) in usable]
         if not picked:
             return None
-        tuples = self.miner.mine(picked)
+        mined = self.miner.mine(picked)
+        self.log("train/tuples", float(len(mined)), on_step=False, on_epoch=True, reduce_fx="sum")
+        tuples = mined
+        if self.hparams.skip_easy_tuples:  # zero loss on the cached descriptors: no gradient
+            hard = self.miner.cached_losses(mined, self.hparams.margin) > 0
+            tuples = [t for t, keep in zip(mined, hard, strict=True) if keep]
+            skipped = float(len(mined) - len(tuples))
+            self.log("train/skipped_tuples", skipped, on_step=False, on_epoch=True, reduce_fx="sum")
+            if not tuples:
+                return None
         rows, mask = self._tuple_rows(tuples)
         desc = self._tuple_inputs.descriptors(self.net, rows)
         b = len(tuples)
@@ -266,9 +280,9 @@ class PlaceRecognitionModule(RetrievalTask):
             desc[2 * b :].view(b, mask.shape[1], -1),
             self.hparams.margin,
             mask,
-        )
-        self.log("train/loss", loss, prog_bar=True, batch_size=b)
-        self.log("train/tuples", float(b), on_step=False, on_epoch=True, reduce_fx="sum")
+            reduction="sum",
+        ) / len(mined)  # the mean over every mined tuple, skipped ones contributing 0
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(mined))
         return loss
 
     def configure_optimizers(self) -> torch.optim.Optimizer:

@@ -30,7 +30,7 @@ reorder negatives whose distances are that close; float32 stays the default.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
@@ -212,6 +212,19 @@ class HardNegativeMiner:
         tuples = [MinedTuple(q, self._positive(q), self._hard_negatives(q)) for q in queries]
         self.queries_since_refresh += len(tuples)
         return tuples
+
+    def cached_losses(self, tuples: Sequence[MinedTuple], margin: float) -> np.ndarray:
+        """Eq. 3.4 of each tuple on the cached descriptors (float32): zero when every
+        negative was farther than the positive by the margin at the last refresh, which
+        is how :class:`~semloc.tasks.place_recognition.PlaceRecognitionModule` finds the
+        tuples that are not worth a forward and backward pass (``skip_easy_tuples``)."""
+        assert self._queries is not None and self._db is not None, "mine() needs a cache"
+        losses = np.empty(len(tuples))
+        for i, t in enumerate(tuples):
+            rows = np.concatenate([[t.positive], t.negatives])
+            d2 = self._distances(t.query, rows)
+            losses[i] = np.maximum(d2[0] + margin - d2[1:], 0.0).sum()
+        return losses
 
     def previous_negatives(self, query: int) -> np.ndarray:
         """The negatives last mined for ``query`` (empty before its first tuple)."""
