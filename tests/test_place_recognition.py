@@ -159,3 +159,19 @@ def test_the_fast_training_path_fits_and_skips_only_easy_tuples(tiny, tmp_path):
     tuples, skipped = sum(scalars["train/tuples"]), sum(scalars["train/skipped_tuples"])
     assert tuples > 0 and 0 <= skipped <= tuples
     assert len(scalars["val/recall@5"]) == 2 and all(0 <= r <= 1 for r in scalars["val/recall@5"])
+
+
+def test_a_fit_trains_the_same_with_or_without_its_centroid_cache(tiny, tmp_path):
+    """Computing the centroids iterates a loader, which draws from the global RNG; it is
+    isolated, so the shuffling (and the weights) do not depend on the cache being there."""
+    cache = tmp_path / "centroids.pt"
+    weights = []
+    for run in ("fresh", "cached"):  # the first run writes the cache, the second reads it
+        runs = tmp_path / run
+        extra = f"--model.init_args.centroids_cache={cache}"
+        assert _fit(tiny, runs, 1, extra, "--trainer.enable_checkpointing=true") == 0
+        state = torch.load(next(runs.rglob("last.ckpt")), weights_only=False)["state_dict"]
+        weights.append(state)
+    assert cache.is_file()
+    for key, value in weights[0].items():
+        assert torch.equal(value, weights[1][key]), key

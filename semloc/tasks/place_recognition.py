@@ -198,13 +198,16 @@ class PlaceRecognitionModule(RetrievalTask):
                 self.print(f"NetVLAD centroids loaded from {cache}")
                 return
         database, _ = dm.split("train")
-        features = sample_local_features(
-            self.net.backbone,
-            dm.loader(database),
-            per_image=hp.centroid_features_per_image,
-            max_images=hp.centroid_images,
-            seed=hp.seed,
-        )
+        # the loader draws a base seed from the global torch RNG: isolated, so that the
+        # training that follows (its shuffling) is the same with the cache or without it
+        with torch.random.fork_rng(devices=[]):
+            features = sample_local_features(
+                self.net.backbone,
+                dm.loader(database),
+                per_image=hp.centroid_features_per_image,
+                max_images=hp.centroid_images,
+                seed=hp.seed,
+            )
         centroids = kmeans_centroids(features, hp.num_clusters, seed=hp.seed)
         self.net.netvlad.initialise(centroids, features)
         if cache is not None:
