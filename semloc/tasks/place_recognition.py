@@ -77,7 +77,9 @@ class PlaceRecognitionModule(RetrievalTask):
         distinct_images: run each distinct image of a step once (the loss is unchanged;
             trainable batch norms see each image once; :mod:`semloc.training.tuple_inputs`).
         frozen_cache_mb: keep the frozen layers' output per training image, up to this
-            many MB (0: off; ignored when the training images are augmented).
+            many MB (0: off; ignored when the training images are augmented). Exact: the
+            same descriptors and gradients; 2.0x the tuples/s of the plain step
+            (``benchmarks/results/training.json``).
         skip_easy_tuples: leave out of the step the tuples whose loss is zero on the
             mining cache (no forward, no backward); the loss stays the mean over all
             mined tuples. The cache may be stale since its last refresh: a tuple that
@@ -109,7 +111,7 @@ class PlaceRecognitionModule(RetrievalTask):
         candidate_pool: int | None = None,
         cache_dtype: Literal["float32", "float16"] = "float32",
         distinct_images: bool = False,
-        frozen_cache_mb: int = 0,
+        frozen_cache_mb: int = 2048,
         skip_easy_tuples: bool = False,
         centroids_cache: str | None = None,
         centroid_images: int = 500,
