@@ -22,8 +22,11 @@ Stages, each resumable (what a stage wrote under ``--work`` is reused by the nex
    anonymous and file-backed memory at the end (``/proc/self/status``: mmap'd index pages
    are file-backed, reclaimable page cache) and recall@10 against stage 2.
 
-Results merge into the ``"1M"`` entry of benchmarks/results/retrieval.json (other
-entries kept), each figure with the command that produced it.
+``--stages`` picks which of 2-4 run (the stores of stage 1 are always checked); with
+``--stages report`` none does, and only the JSON entry is assembled from everything
+measured so far, also by runs with other ``--variants``. Results merge into the ``"1M"``
+entry of benchmarks/results/retrieval.json (other entries kept), each figure with the
+command that produced it.
 Usage: flock /tmp/semloc.lock python scripts/bench_index_1m.py [--n 1000000] [--variants ...]
 """
 
@@ -172,13 +175,32 @@ def _digest(path: Path) -> str | None:
         return hashlib.file_digest(file, "sha256").hexdigest()
 
 
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository (where commands run) when it is inside it."""
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
+def _build_command(work: Path, name: str) -> list[str]:
+    """The ``semloc index build`` of variant ``name`` (paths relative to the repository)."""
+    kind, params, _ = VARIANTS[name]
+    cmd = ["semloc", "index", "build", "--store", _shown(work / "map")]
+    cmd += ["--out", _shown(work / f"index-{name}"), "--kind", kind]
+    return cmd + (["--params", _params_text(params)] if params else [])
+
+
+def _search_command(work: Path, name: str, setting: Setting, mode: str, single: int) -> list[str]:
+    """The worker process of one search (paths relative to the repository)."""
+    result = _shown(work / f"found-{name}-{_params_text(setting)}-{mode}.npy")
+    cmd = ["python", "scripts/bench_index_1m.py", "--worker", _shown(work / f"index-{name}")]
+    cmd += ["--params", _params_text(setting), "--result", result, "--single", str(single)]
+    return cmd + ["--work", _shown(work)] + (["--mmap"] if mode == "mmap" else [])
+
+
 def build(work: Path, name: str, done: dict, searches: dict) -> dict:
     """Build variant ``name`` with the CLI, unless ``done`` (the cache) has it; a rebuild
     that writes a different index file drops the variant's cached ``searches``."""
-    kind, params, _ = VARIANTS[name]
-    folder = work / f"index-{name}"
-    cmd = ["semloc", "index", "build", "--store", str(work / "map"), "--out", str(folder)]
-    cmd += ["--kind", kind] + (["--params", _params_text(params)] if params else [])
+    kind, _, _ = VARIANTS[name]
+    folder, cmd = work / f"index-{name}", _build_command(work, name)
     if name in done and (folder / "index.json").is_file():
         return done[name]
     _log(f"build {name}: {' '.join(cmd)}")
@@ -192,7 +214,6 @@ def build(work: Path, name: str, done: dict, searches: dict) -> dict:
     entry = {
         "kind": kind,
         "params": meta["params"],
-        "command": " ".join(cmd),
         "build_s": round(wall, 1),
         "build_peak_rss_mb": round(rss),
         "index_mb_on_disk": round(size / 2**20),
@@ -203,13 +224,10 @@ def build(work: Path, name: str, done: dict, searches: dict) -> dict:
 
 def search(work: Path, name: str, setting: Setting, mode: str, args: argparse.Namespace) -> dict:
     """One worker process: load ``name`` (``mode``), search at ``setting``; its figures."""
-    result = work / f"found-{name}-{_params_text(setting)}-{mode}.npy"
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(work / f"index-{name}")]
-    cmd += ["--params", _params_text(setting), "--result", str(result), "--single"]
-    cmd += [str(args.single), "--work", str(work)] + (["--mmap"] if mode == "mmap" else [])
-    wall, rss, out = _run_measured(cmd)
+    cmd = _search_command(work, name, setting, mode, args.single)
+    wall, rss, out = _run_measured([sys.executable, *cmd[1:]])
     figures = json.loads(out.strip().splitlines()[-1])
-    found = SearchResult(np.load(result), np.zeros(0, np.float32))
+    found = SearchResult(np.load(REPO / cmd[cmd.index("--result") + 1]), np.zeros(0, np.float32))
     return {
         "search_params": setting,
         "load": mode,
@@ -298,7 +316,6 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     cache_path = work / "measured.json"
     cache = json.loads(cache_path.read_text()) if cache_path.is_file() else {}
-    command = "flock /tmp/semloc.lock python scripts/bench_index_1m.py " + " ".join(sys.argv[1:])
     database = simulate(work, args.n, args.queries, args.noise, args.query_noise)
     if "truth" in stages:
         start = time.perf_counter()
@@ -316,30 +333,39 @@ def main() -> int:
                     cache["searches"][key] = search(work, name, setting, mode, args)
                     write_json_atomic(cache_path, cache)
                 _log(f"search {key}: {cache['searches'][key]}")
+    measured = [name for name in VARIANTS if name in cache.get("builds", {})]  # all runs
     variants = {
         name: {
             **cache["builds"][name],
+            "command": " ".join(_build_command(work, name)),
             "searches": [
-                {**v, "meets_target": _meets_target(cache["builds"][name], v)}
+                {
+                    **v,
+                    "meets_target": _meets_target(cache["builds"][name], v),
+                    "command": " ".join(
+                        _search_command(work, name, v["search_params"], v["load"], args.single)
+                    ),
+                }
                 for k, v in cache["searches"].items()
                 if k.split()[0] == name
             ],
         }
-        for name in VARIANTS  # every variant measured so far, also by earlier runs
-        if name in cache.get("builds", {})
+        for name in measured
     }
+    options = f"--n {args.n} --queries {args.queries} --noise {args.noise} "
+    options += f"--query-noise {args.query_noise} --single {args.single}"
     entry = {
-        "command": command,
+        "command": "flock /tmp/semloc.lock python scripts/bench_index_1m.py "
+        f"{options} --variants {' '.join(measured)}",
         "database": database,
         "queries": args.queries,
         "k": K,
-        "search_worker": "python scripts/bench_index_1m.py --worker <index> --params <p> [--mmap]",
         "target": TARGET
         | {
             "what": "recall >= 0.95, median single and batched ms/query <= 10, build and "
             "search peak RSS <= 2 GiB"
         },
-        "chosen": CHOSEN,
+        "chosen": CHOSEN if CHOSEN.split()[0] in variants else None,
         "variants": variants,
         "environment": {
             "faiss": faiss.__version__,

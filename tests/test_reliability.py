@@ -5,6 +5,7 @@ are checked before any work, and oversized images are refused from their header.
 from __future__ import annotations
 
 import errno
+import io
 import json
 import os
 import re
@@ -32,6 +33,7 @@ from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.io import guard_output, write_json_atomic
 from semloc.pipeline.config import load_config
+from semloc.retrieval import index as index_module
 from semloc.retrieval.index import INDEX_FILE, SIDECAR_FILE, build_index
 
 TESTS = Path(__file__).resolve().parent
@@ -588,14 +590,17 @@ def test_index_build_on_a_full_disk_is_one_line_and_keeps_the_old_index(
     build = ["index", "build", "--store", str(store.path), "--out", str(index)]
     assert main(build) == 0
     before = {p.name: p.read_bytes() for p in index.iterdir()}
-    write_bytes = Path.write_bytes
 
-    def index_file_does_not_fit(path: Path, data: bytes) -> int:
-        if path.name == INDEX_FILE:
-            _disk_full()
-        return write_bytes(path, data)
+    class FullDiskFile(io.BytesIO):
+        write = _disk_full
 
-    monkeypatch.setattr(Path, "write_bytes", index_file_does_not_fit)
+    def index_file_does_not_fit(path, *args, **kwargs):
+        # the index is streamed to an open file by faiss, whose callback's OSError must surface
+        if Path(path).name == INDEX_FILE:
+            return FullDiskFile()
+        return open(path, *args, **kwargs)
+
+    monkeypatch.setattr(index_module, "open", index_file_does_not_fit, raising=False)
     _one_line_error(capsys, build, f"{index}: no space left on device (")
     assert {p.name: p.read_bytes() for p in index.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["db.json", "db.npy", "index"]

@@ -29,10 +29,12 @@ squared) distances. Kinds (docs/architecture.md, "Descriptor store"):
   in the lists; ``nlist``, ``nprobe``).
 
 At a million images (``scripts/bench_index_1m.py``, docs/retrieval.md "A map of a
-million images") the IVF kinds are the ones that fit the 10 ms / 2 GB budget;
-:meth:`DescriptorIndex.load` with ``mmap=True`` maps the index file instead of reading
-it (faiss ``IO_FLAG_MMAP_IFC``: inverted lists, flat and refine vectors stay on disk and
-are paged in by the search), so a map need not fit in RAM.
+million images": 1M x 256 tiled from real descriptors) ``"ivfsq8"`` at nprobe 16 meets
+the 10 ms / 2 GB / recall@10 0.95 budget with a 300 MB index (0.984, about 1 ms/query);
+IVF-PQ alone stalls at 0.64 and HNSW at 0.26 there, IVF-PQ with ``refine=100`` reaches
+0.9995 for a 1 GB index. :meth:`DescriptorIndex.load` with ``mmap=True`` maps the index
+file instead of reading it (faiss ``IO_FLAG_MMAP_IFC``: inverted lists, flat, refine and
+HNSW vectors stay on disk and are paged in by the search), so a map need not fit in RAM.
 
 ``pca_dim`` first projects database and queries with :func:`semloc.models.pca.fit_pca`
 (not whitened, then L2-normalised): ``faiss.PCAMatrix`` took about 9 minutes for
@@ -212,8 +214,10 @@ class DescriptorIndex:
             # streamed through Python's file object in 1 MiB blocks: no in-memory copy of
             # the index (serialize_index + tobytes held it twice more), and a full disk
             # is still an OSError (the callback's exception propagates), not a RuntimeError
+            # (PyCallbackIOWriter is missing from faiss's type stub)
             with open(tmp / INDEX_FILE, "wb") as file:
-                faiss.write_index(self.index, faiss.PyCallbackIOWriter(file.write))
+                writer = faiss.PyCallbackIOWriter(file.write)  # type: ignore[attr-defined]
+                faiss.write_index(self.index, writer)
             if self.pca is not None:
                 state = {name: t.numpy() for name, t in self.pca.state_dict().items()}
                 np.savez(tmp / PCA_FILE, **state)
