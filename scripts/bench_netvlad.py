@@ -22,12 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
 from semloc.descriptors.baselines import describe_table
 from semloc.io import write_json_atomic
+from semloc.reporting.tensorboard import logged_scalars
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import exact_search
 from semloc.tasks.place_recognition import PlaceRecognitionModule
@@ -106,10 +106,10 @@ def train(name: str, data: Path, work: Path, epochs: int) -> tuple[Path, Path]:
 
 def throughput_from_logs(run_dir: Path) -> dict:
     """Training tuples/s (excluding cache refreshes) and the cache-refresh share of epoch time."""
-    acc = EventAccumulator(str(run_dir)).Reload()
+    logged = logged_scalars(run_dir)
 
     def total(tag: str) -> float:
-        return float(sum(e.value for e in acc.Scalars(tag)))
+        return sum(value for _, value in logged[tag])
 
     epoch_s, refresh_s, tuples = (
         total("train/epoch_s"),
@@ -119,7 +119,7 @@ def throughput_from_logs(run_dir: Path) -> dict:
     return {
         "train_tuples_per_s": tuples / (epoch_s - refresh_s),
         "cache_refresh_share": refresh_s / epoch_s,
-        "train_epoch_s_mean": epoch_s / len(acc.Scalars("train/epoch_s")),
+        "train_epoch_s_mean": epoch_s / len(logged["train/epoch_s"]),
     }
 
 

@@ -32,6 +32,7 @@ import torch
 
 from semloc.cli import main as semloc_main
 from semloc.io import write_json_atomic
+from semloc.reporting.tensorboard import logged_scalars
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
@@ -62,11 +63,7 @@ def train(name: str, settings: dict, work: Path, epochs: int) -> Path:
 
 
 def scalars(run: Path) -> dict[str, list[float]]:
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
-    events.Reload()
-    return {tag: [e.value for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+    return {tag: [v for _, v in events] for tag, events in logged_scalars(run).items()}
 
 
 def summary(run: Path) -> dict[str, float]:

@@ -3,7 +3,8 @@ frozen part of the backbone computed once per image for the whole fit.
 
 A step of ``B`` tuples holds ``B`` queries, ``B`` positives and ``B x N`` negatives
 (padded by repeating the first), and the same database image is often the positive or a
-negative of several tuples: a median of 35 distinct images of 44 on SynthTown ``small``.
+negative of several tuples: a profile of ``configs/netvlad/synthtown_rgb.yaml`` training,
+made before this module existed, counted a median of 35 distinct images of 44 a step.
 :meth:`TupleInputs.descriptors` runs the network on the distinct images only and gathers
 the rows back, so the loss is unchanged. The trainable batch-norm layers then take
 their batch statistics over distinct images, each counted once, rather than weighting

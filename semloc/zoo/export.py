@@ -36,6 +36,7 @@ from semloc.descriptors.handcrafted import descriptor_dim
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.models.checkpoint import read_checkpoint
+from semloc.reporting.tensorboard import logged_scalars
 from semloc.zoo.architectures import Architecture, architecture_of, build_network
 from semloc.zoo.bundle import plain, sha256_file, write_yaml, writing_bundle
 from semloc.zoo.model import (
@@ -111,21 +112,13 @@ def network_from_checkpoint(saved: dict[str, Any], path: Path) -> tuple[nn.Modul
 
 def _tensorboard_metrics(run: Path, epoch: int) -> dict[str, float]:
     """``val/*`` scalars logged at the checkpoint's epoch by a TensorBoard logger in ``run``."""
-    if not any(run.glob("events.out.tfevents.*")):
-        return {}
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
-    events.Reload()
-    tags = events.Tags()["scalars"]
-    if "epoch" not in tags:
-        return {}
-    steps = {e.step for e in events.Scalars("epoch") if int(e.value) == epoch}
+    logged = logged_scalars(run)
+    steps = {step for step, value in logged.get("epoch", []) if int(value) == epoch}
     metrics = {}
-    for tag in tags:
-        values = [e.value for e in events.Scalars(tag) if e.step in steps]
+    for tag, events in logged.items():
+        values = [value for step, value in events if step in steps]
         if tag.startswith("val/") and values:
-            metrics[tag] = round(float(values[-1]), 6)
+            metrics[tag] = round(values[-1], 6)
     return metrics
 
 
