@@ -6,18 +6,21 @@ Each variant trains LD-VL on SynthTown ``small`` (``configs/netvlad/synthtown_rg
 MobileNetV2 + NetVLAD 64 at 120x160, trainable from stage5, 4 tuples of 10 negatives a
 step, seed 0) for the same ``--epochs`` with ``semloc fit``, differing only in:
 
-- ``old``: every image of every tuple decoded and run through the whole network;
-- ``distinct``: each distinct image of a step run once (``distinct_images``);
-- ``frozen_cache``: the frozen layers' output (stem..stage4) kept per image
-  (``frozen_cache_mb``), every image of every tuple run through the trainable rest;
-- ``new``: both;
-- ``new_skip``: both, and tuples with zero loss on the mining cache left out of the step
-  (``skip_easy_tuples``: no forward, no backward).
+- ``old``: the thesis's step: every image of every tuple decoded and run through the
+  whole network, contiguous tensors, the cache refreshed every 1000 queries only;
+- one variant per change, each alone on top of ``old``: ``distinct`` (each distinct
+  image of a step run once), ``frozen_cache`` (the frozen layers' output, stem..stage4,
+  kept per image), ``skip_easy`` (tuples with zero loss on the mining cache left out of
+  the step), ``channels_last`` (network and inputs channels-last), ``refresh_each_epoch``
+  (the cache also recomputed at every epoch start);
+- ``new``: all of them, the library's defaults.
 
 Tuples/s: training tuples over training seconds (``train/tuples`` / ``train/epoch_s``,
 summed over the epochs: decoding, forward, backward and the mining-cache refreshes;
 validation excluded), and the validation Recall@1/5 of the last epoch. A variant whose
-TensorBoard events exist in ``--work`` is not trained again.
+TensorBoard events exist in ``--work`` is not trained again. ``trainable_step_ms`` times
+one forward+backward+SGD step of the trainable part alone (35 cached prefix outputs, the
+median distinct images of a step) in fp32, channels-last and bf16 autocast.
 Writes benchmarks/results/training.json.
 """
 
@@ -25,25 +28,42 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
+import time
 from pathlib import Path
 
 import torch
+import yaml
 
 from semloc.cli import main as semloc_main
 from semloc.io import write_json_atomic
 from semloc.reporting.tensorboard import logged_scalars
+from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
 CACHE_MB = 2048
-VARIANTS = {
-    "old": {"distinct_images": False, "frozen_cache_mb": 0},
-    "distinct": {"distinct_images": True, "frozen_cache_mb": 0},
-    "frozen_cache": {"distinct_images": False, "frozen_cache_mb": CACHE_MB},
-    "new": {"distinct_images": True, "frozen_cache_mb": CACHE_MB},
-    "new_skip": {"distinct_images": True, "frozen_cache_mb": CACHE_MB, "skip_easy_tuples": True},
+OLD = {
+    "distinct_images": False,
+    "frozen_cache_mb": 0,
+    "skip_easy_tuples": False,
+    "channels_last": False,
+    "refresh_each_epoch": False,
 }
+CHANGES = {
+    "distinct": {"distinct_images": True},
+    "frozen_cache": {"frozen_cache_mb": CACHE_MB},
+    "skip_easy": {"skip_easy_tuples": True},
+    "channels_last": {"channels_last": True},
+    "refresh_each_epoch": {"refresh_each_epoch": True},
+}
+VARIANTS = {
+    "old": OLD,
+    **{name: {**OLD, **change} for name, change in CHANGES.items()},
+    "new": {key: value for change in CHANGES.values() for key, value in change.items()},
+}
+STEP_IMAGES = 35
 
 
 def train(name: str, settings: dict, work: Path, epochs: int) -> Path:
@@ -80,6 +100,46 @@ def summary(run: Path) -> dict[str, float]:
     }
 
 
+def trainable_step_ms(repeats: int = 6) -> dict[str, float]:
+    """Median ms of one forward+backward+SGD step of the trainable part (stage5..NetVLAD)
+    on :data:`STEP_IMAGES` cached prefix outputs, per memory format and precision."""
+    settings = yaml.safe_load(CONFIG.read_text())["model"]["init_args"]
+    keep = ("backbone", "pretrained", "trainable_from", "num_clusters")
+    module = PlaceRecognitionModule(
+        **{k: settings[k] for k in keep}, allow_uninitialised=True, channels_last=False
+    )
+    net, backbone = module.net.train(), module.net.backbone
+    with torch.no_grad():
+        prefix = backbone.frozen_prefix(torch.rand(STEP_IMAGES, 3, 120, 160))
+    optimiser = torch.optim.SGD([p for p in net.parameters() if p.requires_grad], lr=1e-4)
+
+    def step(inputs: torch.Tensor, bf16: bool) -> None:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out = net.head(backbone.trainable_suffix(inputs)).float()
+        loss = (out[:4] - out[4:8]).pow(2).sum()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+    times = {}
+    for name, layout, bf16 in [
+        ("fp32", torch.contiguous_format, False),
+        ("fp32_channels_last", torch.channels_last, False),
+        ("bf16", torch.contiguous_format, True),
+        ("bf16_channels_last", torch.channels_last, True),
+    ]:
+        net.to(memory_format=layout)
+        inputs = prefix.contiguous(memory_format=layout)
+        step(inputs, bf16)  # warm-up
+        seconds = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            step(inputs, bf16)
+            seconds.append(time.perf_counter() - start)
+        times[name] = round(1000 * statistics.median(seconds), 1)
+    return times
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs", type=int, default=2)
@@ -91,6 +151,8 @@ def main() -> int:
         results[name] = {**summary(train(name, settings, args.work, args.epochs)), **settings}
         print(f"{name:<14} {results[name]}")
     old = results["old"]
+    steps = trainable_step_ms()
+    print(f"trainable step (ms): {steps}")
     payload = {
         "benchmark": "training",
         "command": " ".join(["python", *sys.argv]),
@@ -101,7 +163,8 @@ def main() -> int:
         "old": old,
         "new": results["new"],
         "changes": {k: v for k, v in results.items() if k not in ("old", "new")},
-        "skipped_tuples": results["new_skip"].get("skipped_tuples"),
+        "skipped_tuples": results["new"]["skipped_tuples"],
+        "trainable_step_ms": steps,
         "speedup_vs_old": {
             k: round(v["tuples_per_s"] / old["tuples_per_s"], 2) for k, v in results.items()
         },

@@ -196,3 +196,21 @@ def test_compute_descriptors_uses_eval_mode_and_restores_it():
     with torch.no_grad():
         torch.testing.assert_close(out, model.eval()(images))
     assert not out.requires_grad and out.dtype == torch.float32
+
+
+def test_ddp_ranks_hand_each_other_their_new_negatives():
+    """Two ranks' miners: what one mined joins the other's candidates for those queries."""
+    db, queries, db_desc, q_desc = _map()
+    ranks = [HardNegativeMiner(db, queries, TNS_M, n_negatives=3, candidate_pool=3, seed=1)]
+    ranks.append(HardNegativeMiner(db, queries, TNS_M, n_negatives=3, candidate_pool=3, seed=1))
+    for miner in ranks:
+        miner.refresh(db_desc, q_desc)
+    for _ in range(20):  # rank 0 converges on query 0's hardest negatives
+        (hardest,) = ranks[0].mine([0])
+    new = ranks[0].take_new_negatives()
+    assert list(new) == [0] and ranks[0].take_new_negatives() == {}  # handed over once
+    ranks[1].adopt_negatives(new)
+    assert ranks[1].previous_negatives(0).tolist() == hardest.negatives.tolist()
+    d2 = _brute_force_sq(q_desc[0], db_desc)
+    (t,) = ranks[1].mine([0])  # its own random pool of 3, plus rank 0's
+    assert np.sort(d2[t.negatives]).tolist() == np.sort(d2[hardest.negatives]).tolist()

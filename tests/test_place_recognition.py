@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tiny_fits import tiny_netvlad_arguments
 
 from semloc.cli import main
 from semloc.descriptors.store import DescriptorStore
@@ -20,33 +21,8 @@ def tiny(synthtown_tiny) -> Path:
 
 
 def _fit(data: Path, runs: Path, epochs: int, *extra: str, command: str = "fit") -> int:
-    # tiny's route is ~150 m: shrink the guard gap and TNS so each split holds tuples
-    return main(
-        [
-            command,
-            "--config",
-            str(CONFIG),
-            f"--data.root={data}",
-            "--data.generate=null",
-            "--data.resplit=true",
-            "--data.split_gap_m=10",
-            "--data.image_size=[72,96]",
-            "--model.init_args.backbone=alexnet",
-            "--model.init_args.pretrained=null",
-            "--model.init_args.trainable_from=conv2",
-            "--model.init_args.tns_m=10",
-            "--model.init_args.positive_radius_m=5",
-            "--model.init_args.num_clusters=16",
-            f"--model.init_args.centroids_cache={runs / 'centroids.pt'}",
-            f"--trainer.max_epochs={epochs}",
-            f"--trainer.default_root_dir={runs}",
-            f"--trainer.logger.init_args.save_dir={runs}",
-            "--trainer.logger.init_args.version=0",
-            "--trainer.enable_progress_bar=false",
-            "--trainer.log_every_n_steps=2",
-            *extra,
-        ]
-    )
+    arguments = [command, "--config", str(CONFIG), *tiny_netvlad_arguments(data, runs)]
+    return main([*arguments, f"--trainer.max_epochs={epochs}", *extra])
 
 
 def _scalars(run_dir: Path) -> dict[str, list[float]]:
@@ -56,7 +32,8 @@ def _scalars(run_dir: Path) -> dict[str, list[float]]:
 
 def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     runs = tmp_path / "runs"
-    assert _fit(tiny, runs, 2) == 0
+    every_1000_queries = "--model.init_args.refresh_each_epoch=false"  # counted across epochs
+    assert _fit(tiny, runs, 2, every_1000_queries) == 0
     run_dir = runs / "synthtown_rgb" / "version_0"
     scalars = _scalars(run_dir)
     assert len(scalars["val/recall@5"]) == 2  # one value per epoch
@@ -77,7 +54,7 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     assert bool(state["state_dict"]["net.netvlad.initialised"])
 
     # resume: the epoch count continues and the mining state is the saved one
-    assert _fit(tiny, runs, 3, f"--ckpt_path={ckpts / 'last.ckpt'}") == 0
+    assert _fit(tiny, runs, 3, every_1000_queries, f"--ckpt_path={ckpts / 'last.ckpt'}") == 0
     resumed = torch.load(ckpts / "last.ckpt", weights_only=False)
     assert resumed["epoch"] == 2
     # the restored miner keeps counting (a fresh one would restart at one epoch's queries)
@@ -150,11 +127,11 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
 
 
 def test_the_fast_training_path_fits_and_skips_only_easy_tuples(tiny, tmp_path):
-    """distinct_images + frozen_cache_mb + skip_easy_tuples train as the plain path does:
-    every mined tuple is counted, the easy ones are left out, and recall is logged."""
+    """The default path (distinct images, frozen-prefix cache, easy tuples skipped) trains
+    as the plain one does: every mined tuple is counted, the easy ones are left out, and
+    recall is logged."""
     runs = tmp_path / "runs"
-    fast = ["--model.init_args.distinct_images=true", "--model.init_args.frozen_cache_mb=64"]
-    assert _fit(tiny, runs, 2, *fast, "--model.init_args.skip_easy_tuples=true") == 0
+    assert _fit(tiny, runs, 2, "--model.init_args.frozen_cache_mb=64") == 0
     scalars = _scalars(runs / "synthtown_rgb" / "version_0")
     tuples, skipped = sum(scalars["train/tuples"]), sum(scalars["train/skipped_tuples"])
     assert tuples > 0 and 0 <= skipped <= tuples
@@ -175,3 +152,31 @@ def test_a_fit_trains_the_same_with_or_without_its_centroid_cache(tiny, tmp_path
     assert cache.is_file()
     for key, value in weights[0].items():
         assert torch.equal(value, weights[1][key]), key
+
+
+@pytest.mark.parametrize(("each_epoch", "refreshed_epochs"), [(True, 3), (False, 1)])
+def test_the_mining_cache_is_refreshed_every_epoch_by_default(
+    tiny, tmp_path, each_epoch, refreshed_epochs
+):
+    """tiny mines far fewer than 10,000 queries in 3 epochs: only the per-epoch refresh
+    recomputes the cache after the first step (``train/cache_refresh_s`` is logged in
+    the epochs that refreshed)."""
+    runs = tmp_path / "runs"
+    settings = ["--model.init_args.cache_refresh=10000"]
+    settings += [f"--model.init_args.refresh_each_epoch={str(each_epoch).lower()}"]
+    assert _fit(tiny, runs, 3, *settings) == 0
+    scalars = _scalars(runs / "synthtown_rgb" / "version_0")
+    assert len(scalars["train/cache_refresh_s"]) == refreshed_epochs
+
+
+def test_channels_last_gives_the_descriptors_of_the_contiguous_network():
+    torch.manual_seed(0)
+    settings = {"backbone": "alexnet", "pretrained": None, "num_clusters": 8}
+    fast = PlaceRecognitionModule(**settings, channels_last=True, allow_uninitialised=True)
+    plain = PlaceRecognitionModule(**settings, channels_last=False, allow_uninitialised=True)
+    plain.load_state_dict(fast.state_dict())
+    conv = next(m for m in fast.net.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    batch = {"image": torch.rand(2, 3, 72, 96)}
+    with torch.no_grad():
+        torch.testing.assert_close(fast.eval().embed(batch), plain.eval().embed(batch))

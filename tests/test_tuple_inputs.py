@@ -37,6 +37,19 @@ def test_the_frozen_prefix_cache_gives_the_plain_descriptors_and_gradients():
     assert len(plain[1]) > 0 and all(not p.requires_grad for p in net.backbone[0][:4].parameters())
 
 
+def test_channels_last_steps_give_the_contiguous_descriptors_and_gradients():
+    net, datasets, rows = _setup()
+    net.train()
+    plain = _descriptors_and_grads(net, TupleInputs(datasets, 64, distinct=True), rows)
+    net.to(memory_format=torch.channels_last)
+    fast = TupleInputs(datasets, 64, distinct=True, memory_format=torch.channels_last)
+    for _ in range(2):  # computed, then read from the cache
+        out, grads = _descriptors_and_grads(net, fast, rows)
+        torch.testing.assert_close(out, plain[0], rtol=1e-5, atol=1e-6)
+        for a, b in zip(grads, plain[1], strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
 def test_distinct_images_run_once_and_are_gathered_back():
     net, datasets, rows = _setup()
     net.eval()  # batch statistics aside, running an image once changes nothing

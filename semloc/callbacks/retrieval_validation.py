@@ -14,6 +14,12 @@ Section 4.1) and, when the split has several query conditions, ``val/recall@5/<c
 the thesis picks its best model by Recall@5. It also logs a grid of queries with their
 top matches to TensorBoard. A split without place-recognition ground truth (no
 database/queries loaders, e.g. CamVid) is skipped silently.
+
+With several processes (DDP) each rank embeds its share of the images; the descriptors
+of all ranks are gathered into the whole tables, in table order by each image's
+``index``, each image once (:func:`~semloc.training.distributed.gather_table`), so every
+rank scores the same tables and logs the same recall, which ``ModelCheckpoint`` monitors
+on every rank.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES, attached_
 from semloc.reporting.retrieval_grid import retrieval_grid
 from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
+from semloc.training.distributed import gather_table
 
 
 class RetrievalValidation(L.Callback):
@@ -53,15 +60,28 @@ class RetrievalValidation(L.Callback):
         self.grid_queries = grid_queries
         self.grid_top = grid_top
         self._outputs: dict[str, list[torch.Tensor]] = {}
+        self._indices: dict[str, list[torch.Tensor]] = {}
 
     # ---------------------------------------------------------- collection
     def _reset(self) -> None:
         self._outputs = {role: [] for role in RETRIEVAL_ROLES}
+        self._indices = {role: [] for role in RETRIEVAL_ROLES}
 
-    def _collect(self, trainer: L.Trainer, outputs, dataloader_idx: int, split: str) -> None:
+    def _collect(
+        self, trainer: L.Trainer, outputs, batch: dict, dataloader_idx: int, split: str
+    ) -> None:
+        """Keep a retrieval batch's descriptors with the table rows they describe."""
         role = attached_datamodule(trainer).loader_roles(split)[dataloader_idx]
         if role in self._outputs:
             self._outputs[role].append(outputs.detach().float().cpu())
+            self._indices[role].append(batch["index"].cpu())
+
+    def _table(self, pl_module: L.LightningModule, role: str, n: int) -> np.ndarray | None:
+        """The (n, D) descriptors of the ``role`` table, in table order, gathered from every
+        rank; None after a partial pass (``limit_val_batches``), when some are missing."""
+        descriptors, index = torch.cat(self._outputs[role]), torch.cat(self._indices[role])
+        table = gather_table(descriptors, index, n, device=pl_module.device)
+        return None if table is None else table.numpy()
 
     def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._reset()
@@ -72,10 +92,10 @@ class RetrievalValidation(L.Callback):
     def on_validation_batch_end(
         self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0
     ):
-        self._collect(trainer, outputs, dataloader_idx, "val")
+        self._collect(trainer, outputs, batch, dataloader_idx, "val")
 
     def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
-        self._collect(trainer, outputs, dataloader_idx, "test")
+        self._collect(trainer, outputs, batch, dataloader_idx, "test")
 
     # ------------------------------------------------------------- scoring
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -90,9 +110,9 @@ class RetrievalValidation(L.Callback):
         if not set(RETRIEVAL_ROLES) <= set(dm.loader_roles(split)):
             return  # no place-recognition ground truth in this split
         database, queries = dm.split(split)
-        db_desc = torch.cat(self._outputs[DATABASE]).numpy()
-        q_desc = torch.cat(self._outputs[QUERIES]).numpy()
-        if len(db_desc) != len(database) or len(q_desc) != len(queries):
+        db_desc = self._table(pl_module, DATABASE, len(database))  # both: collectives
+        q_desc = self._table(pl_module, QUERIES, len(queries))
+        if db_desc is None or q_desc is None:
             return  # a partial epoch (limit_val_batches): nothing comparable to log
         k = min(max(self.ns), len(database))
         found = build_index(db_desc).search(q_desc, k=k)
@@ -106,8 +126,10 @@ class RetrievalValidation(L.Callback):
         if len(result["per_condition"]) > 1 and k >= 5:
             for cond, per in result["per_condition"].items():
                 metrics[f"{split}/recall@5/{cond}"] = per["recall@N"][5]
-        pl_module.log_dict({key: float(v) for key, v in metrics.items()}, sync_dist=False)
-        self._log_grid(trainer, found.indices, database, queries, split)
+        # every rank scored the same gathered tables: sync_dist averages equal values
+        pl_module.log_dict({key: float(v) for key, v in metrics.items()}, sync_dist=True)
+        if trainer.is_global_zero:  # the one rank whose logger writes
+            self._log_grid(trainer, found.indices, database, queries, split)
 
     def _log_grid(
         self, trainer: L.Trainer, ranked: np.ndarray, database, queries, split: str

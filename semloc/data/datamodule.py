@@ -35,7 +35,8 @@ import lightning as L
 import numpy as np
 import torch
 from lightning.fabric.utilities.data import AttributeDict
-from torch.utils.data import DataLoader, Dataset
+from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from semloc.data.augment import photometric_steps
 from semloc.data.datasets import (
@@ -286,13 +287,27 @@ class GeoDataModule(L.LightningDataModule):
         )
         return GeoImageDataset(table, transform, hp.modality, hp.mask_dir)
 
-    def _ordered(self, data: Dataset) -> DataLoader:
+    def _ordered(self, data: Dataset, sampler: Sampler | None = None) -> DataLoader:
         return DataLoader(
             data,
             batch_size=self.hparams.eval_batch_size,
             shuffle=False,
+            sampler=sampler,
             worker_init_fn=reseed_worker,
             **loader_options(self.hparams.num_workers),
+        )
+
+    def _evaluation_share(self, data: Dataset) -> Sampler | None:
+        """With several processes (a DDP trainer), this rank's share of ``data``: every
+        ``world_size``-th image, each image on exactly one rank. Lightning's own sampler
+        would repeat a few images to give every rank as many, and a repeated image would
+        count twice in an mIoU; the retrieval callback reassembles the tables by their
+        ``index``. None with one process: the whole of ``data``, in order."""
+        trainer = self.trainer
+        if trainer is None or trainer.world_size == 1:
+            return None
+        return UnrepeatedDistributedSampler(
+            data, num_replicas=trainer.world_size, rank=trainer.global_rank, shuffle=False
         )
 
     def loader(self, table: GeoImageTable) -> DataLoader:
@@ -308,13 +323,16 @@ class GeoDataModule(L.LightningDataModule):
         return LabelledImageDataset(table, transform)
 
     def evaluation_loaders(self, split: str) -> list[DataLoader]:
-        """The ordered loaders of a split, one per role of :meth:`loader_roles`, in order."""
+        """The ordered loaders of a split, one per role of :meth:`loader_roles`, in order
+        (with several processes, each rank's share of them: :meth:`_evaluation_share`)."""
         loaders = []
         for role in self.loader_roles(split):
+            data: Dataset
             if role == LABELLED:
-                loaders.append(self._ordered(self.labelled_dataset(self.labelled[split])))
+                data = self.labelled_dataset(self.labelled[split])
             else:
-                loaders.append(self.loader(self.split(split)[RETRIEVAL_ROLES.index(role)]))
+                data = self.dataset(self.split(split)[RETRIEVAL_ROLES.index(role)])
+            loaders.append(self._ordered(data, self._evaluation_share(data)))
         if not loaders:
             raise SemlocInputError(
                 f"{self.root}: no {split!r} images to evaluate (splits with database and "

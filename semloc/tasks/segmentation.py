@@ -6,7 +6,9 @@ The thesis trains DeepLabV3+ (ImageNet ResNet-18 encoder) on CamVid's 11 classes
 trains on the datamodule's ``labelled_images`` batches with pixel-wise cross-entropy
 (void ignored), and scores every ``labelled`` validation/test loader with per-class
 IoU, their mean (``val/miou``) and pixel accuracy, logged per epoch with a few
-``input | prediction | ground truth`` panels in TensorBoard.
+``input | prediction | ground truth`` panels in TensorBoard. With several processes
+(DDP) they are of the whole split all the same: each image is scored on one rank (the
+datamodule's evaluation shares), and torchmetrics sums the ranks' confusion matrices.
 
 Because the point of the segmentation is localization, :meth:`embed` turns the
 softmax probabilities into the hand-crafted class-ratio pyramid (Eq. 3.1, grids 1
@@ -278,8 +280,15 @@ class SegmentationModule(RetrievalTask):
         cast(MetricCollection, self.metrics[split]).update(predictions, labels)
         if (labels != VOID).any():
             loss = self.loss(logits, labels)
-            # one labelled loader per split: no "/dataloader_idx_N" suffix on the name
-            self.log(f"{split}/loss", loss, batch_size=len(labels), add_dataloader_idx=False)
+            # one labelled loader per split: no "/dataloader_idx_N" suffix on the name; with
+            # several processes, the mean over every rank's images (synced at epoch end)
+            self.log(
+                f"{split}/loss",
+                loss,
+                batch_size=len(labels),
+                add_dataloader_idx=False,
+                sync_dist=True,
+            )
         if batch_idx == 0 and self.hparams.log_images > 0:
             self._log_panel(batch["image"], predictions, labels, split)
 
@@ -308,7 +317,9 @@ class SegmentationModule(RetrievalTask):
                 if not v.isnan()
             }
         )
-        self.log_dict(values)
+        # torchmetrics' compute() summed the ranks' confusion matrices: the same values on
+        # every rank, which sync_dist averages (so that Lightning sees them as synced)
+        self.log_dict(values, sync_dist=True)
 
     def on_validation_epoch_end(self) -> None:
         self._log_metrics("val")

@@ -30,7 +30,7 @@ reorder negatives whose distances are that close; float32 stays the default.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
@@ -143,6 +143,7 @@ class HardNegativeMiner:
         self._db_sq_norms: Tensor | None = None
         self._queries: Tensor | None = None
         self._previous: dict[int, np.ndarray] = {}
+        self._new_negatives: set[int] = set()  # queries mined since take_new_negatives()
         self.n_refreshes = 0
         self.queries_since_refresh = 0
 
@@ -230,6 +231,20 @@ class HardNegativeMiner:
         """The negatives last mined for ``query`` (empty before its first tuple)."""
         return self._previous.get(int(query), np.empty(0, dtype=np.int64)).copy()
 
+    def take_new_negatives(self) -> dict[int, np.ndarray]:
+        """The negatives mined since the last call, by query (and they are no longer new):
+        what one process of a multi-process fit hands the others (:meth:`adopt_negatives`)."""
+        new = {q: self._previous[q].copy() for q in sorted(self._new_negatives)}
+        self._new_negatives.clear()
+        return new
+
+    def adopt_negatives(self, negatives: Mapping[int, np.ndarray]) -> None:
+        """Take ``negatives`` (by query) as these queries' previous hard negatives: mined by
+        another process of the fit, they join the candidates when this one mines the query
+        next (``candidate_pool``), as they would have in a single process."""
+        for query, hardest in negatives.items():
+            self._previous[int(query)] = np.asarray(hardest, dtype=np.int64).copy()
+
     def _check_queries(self, query_indices: Iterable[int]) -> list[int]:
         idx = np.asarray(list(query_indices), dtype=np.int64)
         bad = idx[(idx < 0) | (idx >= len(self._usable))]
@@ -279,6 +294,7 @@ class HardNegativeMiner:
             distances = self._distances(query, candidates)
         hardest = candidates[np.argsort(distances, kind="stable")[: self.n_negatives]]
         self._previous[query] = hardest.astype(np.int64)
+        self._new_negatives.add(query)
         return self._previous[query].copy()
 
     # ---------------------------------------------------------------- resume
@@ -328,6 +344,7 @@ class HardNegativeMiner:
         self._previous = {
             int(q): v.numpy().astype(np.int64) for q, v in state["previous_negatives"].items()
         }
+        self._new_negatives = set()
         self._rng.bit_generator.state = state["rng_state"]
         self.n_refreshes = int(state["n_refreshes"])
         self.queries_since_refresh = int(state["queries_since_refresh"])

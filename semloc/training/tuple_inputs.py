@@ -39,10 +39,17 @@ class TupleInputs:
     """Descriptors of rows of the training query and database tables (see the module
     docstring): ``distinct`` runs each distinct row once, ``cache_mb`` > 0 caches the
     frozen prefix. With neither, every row of every tuple is decoded and run, as the
-    thesis's training loop does."""
+    thesis's training loop does. Batches go to the network in ``memory_format``."""
 
-    def __init__(self, datasets: Mapping[str, Dataset], cache_mb: int, distinct: bool) -> None:
+    def __init__(
+        self,
+        datasets: Mapping[str, Dataset],
+        cache_mb: int,
+        distinct: bool,
+        memory_format: torch.memory_format = torch.contiguous_format,
+    ) -> None:
         self.datasets = datasets
+        self.memory_format = memory_format
         self.cache_bytes = int(cache_mb) << 20
         self.distinct = distinct
         self._prefixes: dict[Row, Tensor] = {}
@@ -63,6 +70,7 @@ class TupleInputs:
         if missing:
             with torch.no_grad():
                 images = torch.stack([self._image(r) for r in missing]).to(device)
+                images = images.contiguous(memory_format=self.memory_format)
                 outputs = backbone.frozen_prefix(images).cpu()
             for row, output in zip(missing, outputs, strict=True):
                 computed[row] = output
@@ -73,7 +81,7 @@ class TupleInputs:
         self.hits += len(rows) - len(missing)
         self.misses += len(missing)
         stacked = [self._prefixes[r] if r in self._prefixes else computed[r] for r in rows]
-        return torch.stack(stacked).to(device)
+        return torch.stack(stacked).to(device).contiguous(memory_format=self.memory_format)
 
     def descriptors(self, net: PlaceRecognitionNet, rows: Sequence[Row]) -> Tensor:
         """``(len(rows), D)`` descriptors of ``rows``, with gradients for the trainable
@@ -83,9 +91,14 @@ class TupleInputs:
         if self.cache_bytes > 0 and backbone.frozen_prefix_length > 0:
             out = net.head(backbone.trainable_suffix(self._prefix_batch(net, run)))
         else:
-            images = torch.stack([self._image(r) for r in run])
-            out = net(images.to(backbone.input_mean.device))
+            images = torch.stack([self._image(r) for r in run]).to(backbone.input_mean.device)
+            out = net(images.contiguous(memory_format=self.memory_format))
         if not self.distinct:
             return out
+        # rows gathered back by a 0/1 matrix product, not by indexing: the gradient of an
+        # index with repeats is accumulated in a thread-dependent order on the CPU (two
+        # identical fits differed); the product's is fixed and its values are exact
         position = {row: i for i, row in enumerate(run)}
-        return out[torch.tensor([position[r] for r in rows], device=out.device)]
+        gather = torch.zeros(len(rows), len(run), dtype=out.dtype, device=out.device)
+        gather[torch.arange(len(rows)), [position[r] for r in rows]] = 1.0
+        return gather @ out
