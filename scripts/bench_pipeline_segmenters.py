@@ -1,0 +1,80 @@
+"""How good the segmenters of a finished pipeline run are: teacher and student (the
+``retrain`` stage, Retrained-1 or the class-balanced student) per condition.
+
+    python scripts/bench_pipeline_segmenters.py --run runs/pipeline/synthtown_default \
+        [--per-condition 60] [--name synthtown_default_pipeline]
+
+mIoU per condition on the run's test-split query images (never pseudo-labelled: the
+class-balanced selection takes train/val images only, the thesis selection removes its
+picks from the queries), against the dataset's ground-truth labels (SynthTown has them;
+used only to measure), at most ``--per-condition`` images per condition spread along
+each traversal. The same images for both models. Merges ``{name: {"teacher": {condition:
+miou}, "student": {...}, ...}}`` into benchmarks/results/segmentation.json (the other
+keys are kept), with the command and the mean over the conditions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from bench_segmentation import REPO, load, per_condition_miou
+
+from semloc.data.table import GeoImageTable
+from semloc.io import write_json_atomic
+
+SIZE = (120, 160)
+
+
+def stage_outputs(run: Path, stage: str) -> dict:
+    """The outputs of ``stage`` in the finished pipeline run ``run``."""
+    return json.loads((run / stage / "stage.json").read_text())["outputs"]
+
+
+def test_queries(run: Path) -> GeoImageTable:
+    """The run's test queries, with their ground-truth labels as ``label_path``."""
+    table = GeoImageTable.load(stage_outputs(run, "split")["table"])
+    _, queries = table.database_and_queries("test")
+    if queries.df["label_path"].isna().all():
+        raise SystemExit(f"{run}: the test queries have no ground-truth labels to score")
+    return queries
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, required=True)
+    parser.add_argument("--per-condition", type=int, default=60)
+    parser.add_argument("--name", default="synthtown_default_pipeline")
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/segmentation.json")
+    args = parser.parse_args()
+    queries = test_queries(args.run)
+    models = {
+        "teacher": stage_outputs(args.run, "teacher")["ckpt"],
+        "student": stage_outputs(args.run, "retrain")["ckpt"],
+    }
+    scores = {}
+    for name, ckpt in models.items():
+        miou = per_condition_miou(load(Path(ckpt)), queries, SIZE, args.per_condition)
+        scores[name] = {condition: round(value, 4) for condition, value in miou.items()}
+    means = {name: round(float(np.mean(list(s.values()))), 4) for name, s in scores.items()}
+    for name, s in scores.items():
+        per = ", ".join(f"{c} {v:.3f}" for c, v in s.items())
+        print(f"{name}: mean {means[name]:.3f} | {per}")
+    payload = json.loads(args.out.read_text())
+    payload[args.name] = {
+        **scores,
+        "mean_miou": means,
+        "run": str(args.run),
+        "images_per_condition": args.per_condition,
+        "command": " ".join(["python", "scripts/bench_pipeline_segmenters.py", *sys.argv[1:]]),
+    }
+    write_json_atomic(args.out, payload)
+    print(f"-> {args.out} [{args.name}]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
