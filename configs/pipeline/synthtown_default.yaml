@@ -1,4 +1,4 @@
-# The benchmark run on SynthTown `default` (4,688 images; about an hour on 2 CPU cores):
+# The benchmark run on SynthTown `default` (4,688 images; about 30 min on 2 CPU cores):
 #   semloc pipeline --config configs/pipeline/synthtown_default.yaml --out runs/pipeline/synthtown_default
 # Its report is committed as benchmarks/results/synthtown_default/.
 #
