@@ -38,7 +38,9 @@ def test_identical_vector_has_zero_distance():
     x = np.random.default_rng(0).normal(size=(4, 64)).astype(np.float32) * 100
     res = exact_search(x, x, k=1)
     np.testing.assert_array_equal(res.indices[:, 0], np.arange(4))
-    np.testing.assert_array_equal(res.distances[:, 0], 0.0)
+    # zero up to the float64 rounding of ||q||^2 + ||d||^2 - 2 q.d (norms ~800 here), whose
+    # summation order the BLAS kernel of the CPU decides
+    np.testing.assert_allclose(res.distances[:, 0], 0.0, atol=1e-4)
 
 
 @pytest.mark.parametrize("batch_size", [1, 7, None])

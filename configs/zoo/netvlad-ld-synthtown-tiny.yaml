@@ -34,6 +34,12 @@ model:
     positive_radius_m: 5.0
     n_negatives: 5
     cache_refresh: 1000
+    # the training step this card's published bundle was built with (the thesis's loop,
+    # before semloc's faster defaults): the recipe must reproduce the bundle
+    refresh_each_epoch: false
+    distinct_images: false
+    skip_easy_tuples: false
+    channels_last: false
     centroid_images: 50
 data:
   root: runs/data/synthtown-tiny-seed0
