@@ -1,6 +1,6 @@
 """Build the zoo's real-world segmenter `deeplab-camvid`: DeepLabV3+ trained on CamVid.
 
-    python scripts/build_camvid_zoo.py [--epochs 20] [--camvid DIR] [--work runs/zoo-build]
+    python scripts/build_camvid_zoo.py [--epochs 30] [--camvid DIR] [--work runs/zoo-build]
 
 1. ``semloc fit --config configs/segmentation/camvid.yaml`` on CamVid's train split
    (MobileNetV2 ImageNet encoder, 256x320 inputs, ASPP rates that follow the input size,
@@ -9,7 +9,8 @@
 3. The bundle itself is scored on CamVid's test split at the label resolution (360x480,
    void ignored): per-class IoU and their mean go in the card
    ``semloc/zoo/model_cards/deeplab-camvid.yaml`` with the training wall time, so the card
-   states what the shipped weights do.
+   states what the shipped weights do, and in benchmarks/results/segmentation.json
+   (``camvid.deeplab_camvid_zoo``, beside the short runs of bench_segmentation.py).
 
 CamVid is read from ``--camvid`` (default ``$SEMLOC_SHARED_DATA/camvid``, else
 ``../shared/data/camvid``); it is never copied into the repository.
@@ -40,6 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 NAME = "deeplab-camvid"
 CONFIG = REPO / "configs" / "segmentation" / "camvid.yaml"
 BUNDLE = REPO_ZOO / "bundles" / NAME
+RESULTS = REPO / "benchmarks" / "results" / "segmentation.json"
 
 
 def train(camvid: Path, work: Path, epochs: int) -> tuple[Path, float]:
@@ -122,9 +124,24 @@ def card(bundle: Path, metrics: dict, wall_s: float, epochs: int) -> dict:
     }
 
 
+def record(metrics: dict, wall_s: float, epochs: int, out: Path = RESULTS) -> None:
+    """The bundle's test scores as ``camvid.deeplab_camvid_zoo`` of the benchmark JSON."""
+    payload = json.loads(out.read_text()) if out.is_file() else {"benchmark": "segmentation"}
+    prefix = "test/iou/"
+    payload.setdefault("camvid", {})["deeplab_camvid_zoo"] = {
+        "miou": metrics["test/miou"],
+        "per_class_iou": {k[len(prefix) :]: v for k, v in metrics.items() if k.startswith(prefix)},
+        "epochs": epochs,
+        "wall_s": round(wall_s, 1),
+        "what": "the zoo bundle (float16) on CamVid test at 360x480, trained at 256x320",
+        "command": f"python scripts/build_camvid_zoo.py --epochs {epochs}",
+    }
+    write_json_atomic(out, payload)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--epochs", type=int, default=30)
     shared = Path(os.environ.get("SEMLOC_SHARED_DATA", REPO.parent / "shared" / "data"))
     parser.add_argument("--camvid", type=Path, default=shared / "camvid")
     parser.add_argument("--work", type=Path, default=REPO / "runs" / "zoo-build")
@@ -133,6 +150,7 @@ def main() -> int:
     export_checkpoint(best, BUNDLE, name=NAME, dtype="float16")
     metrics = test_iou(BUNDLE, args.camvid.resolve())
     write_yaml(CARDS_DIR / f"{NAME}.yaml", card(BUNDLE, metrics, wall, args.epochs))
+    record(metrics, wall, args.epochs)
     print(f"{NAME}: test mIoU {metrics['test/miou']:.3f} ({args.epochs} epochs, {wall:.0f} s)")
     return 0
 

@@ -149,6 +149,17 @@ def test_the_command_line_is_built_without_importing_the_heavy_libraries():
     assert found.stdout.strip() == ""
 
 
+def test_localize_imports_no_training_or_plotting_library():
+    # `semloc localize` is a cold start per image: only what inference needs is imported
+    unused = ("albumentations", "lightning", "torchmetrics", "matplotlib", "scipy", "tensorboard")
+    code = (
+        "import sys, semloc.zoo.cli, semloc.zoo.localizer; "
+        f"print(','.join(m for m in {unused!r} if m in sys.modules))"
+    )
+    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert found.stdout.strip() == ""
+
+
 def test_evaluate_reports_each_difference_with_its_paired_interval(tiny, tmp_path):
     out = tmp_path / "r"
     argv = ["evaluate", "--data", str(tiny), "--methods", "thumbnail", "sd_handcrafted_gt"]

@@ -85,6 +85,18 @@ def test_rebuilding_the_tiny_card_reproduces_its_recalls(
     assert bundle_digest(published.path) == card.data["sha256"]
 
 
+@pytest.mark.parametrize("modality", ["rgb", "segmentation"])
+@pytest.mark.parametrize("shape", [(240, 320, 3), (75, 101, 3), (72, 96, 3)])
+def test_inference_resize_is_the_training_transform_value_for_value(modality, shape):
+    # the zoo's inputs skip albumentations (a cold start) but must be the training inputs
+    from semloc.data.datasets import build_transform
+    from semloc.data.resize import input_tensor
+
+    image = np.random.default_rng(sum(shape)).integers(0, 256, shape, dtype=np.uint8)
+    expected = build_transform((72, 96), modality=modality)(image=image)["image"]
+    assert torch.equal(input_tensor(image, (72, 96), modality), expected)
+
+
 def test_export_load_round_trip_gives_identical_descriptors(tiny_checkpoint, images, tmp_path):
     from semloc.data.datasets import build_transform
     from semloc.data.images import load_rgb

@@ -13,7 +13,6 @@ scoring the segmentation network itself (thesis Section 3.2).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
 
 import albumentations as A
 import numpy as np
@@ -24,10 +23,9 @@ from torch.utils.data import Dataset
 from semloc.data.augment import photometric_steps
 from semloc.data.images import load_label, load_rgb, mirrored_key
 from semloc.data.palette import VOID, colorize
+from semloc.data.resize import INTERPOLATION, Modality
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-
-Modality = Literal["rgb", "segmentation"]
 
 
 def build_transform(
@@ -45,8 +43,7 @@ def build_transform(
     which no global seed reaches (None = a fresh random state).
     """
     h, w = image_size
-    interpolation = 0 if modality == "segmentation" else 1  # cv2.INTER_NEAREST / LINEAR
-    steps: list = [A.Resize(h, w, interpolation=interpolation)]
+    steps: list = [A.Resize(h, w, interpolation=INTERPOLATION[modality])]
     if modality == "rgb":
         steps += photometric_steps(augment)
     steps += [A.ToFloat(max_value=255.0), ToTensorV2()]

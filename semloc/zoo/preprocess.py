@@ -4,7 +4,8 @@ Accepted images: a file path, a ``PIL.Image``, a ``uint8`` array ``(H, W, 3)`` (
 colour-coded mask), ``(H, W)`` (a label map of class ids, colour-coded for a model on
 segmentations; grey for an RGB model) or ``(B, H, W, 3)``, a float tensor ``(3, H, W)`` /
 ``(B, 3, H, W)`` in ``[0, 1]``, or a list of any of these. Arrays, images and files go
-through the training transform (:func:`semloc.data.datasets.build_transform`: resize,
+through the training transform (:func:`semloc.data.datasets.build_transform`, as
+:func:`semloc.data.resize.input_tensor` does it without albumentations: resize,
 bilinear for photographs and nearest for masks, then scale to ``[0, 1]``); tensors are
 resized with ``torch.nn.functional.interpolate`` (same modes), which can differ from the
 training resize by a little interpolation rounding. The networks normalise their input
@@ -30,9 +31,9 @@ import torch.nn.functional as F
 from PIL import Image
 from torch import Tensor
 
-from semloc.data.datasets import Modality, build_transform
 from semloc.data.images import open_image
 from semloc.data.palette import colorize
+from semloc.data.resize import Modality, input_tensor
 from semloc.errors import SemlocInputError
 
 ImageInput = str | os.PathLike | Image.Image | np.ndarray | Tensor | Sequence
@@ -106,8 +107,8 @@ def image_batch(images: ImageInput, image_size: Sequence[int], modality: str) ->
         if modality == "segmentation":
             return F.interpolate(batch, size=size, mode="nearest")
         return F.interpolate(batch, size=size, mode="bilinear", align_corners=False)
-    transform = build_transform(size, modality=cast(Modality, modality))  # rgb | segmentation
-    return torch.stack([transform(image=a)["image"] for a in image_arrays(images, modality)])
+    arrays = image_arrays(images, modality)
+    return torch.stack([input_tensor(a, size, cast(Modality, modality)) for a in arrays])
 
 
 def vector_batch(vectors: np.ndarray | Tensor, dim: int) -> Tensor:

@@ -9,27 +9,27 @@ data:
 training:
   config: configs/segmentation/camvid.yaml
   steps:
-  - semloc fit --config configs/segmentation/camvid.yaml --trainer.max_epochs=20
+  - semloc fit --config configs/segmentation/camvid.yaml --trainer.max_epochs=30
   - semloc export --ckpt BEST.ckpt --dtype float16 --out BUNDLE
   builder: scripts/build_camvid_zoo.py
-  epochs: 20
-  wall_s: 1969
+  epochs: 30
+  wall_s: 3199
   hardware: 2 CPU cores
   recorded_metrics:
-    val/iou/Bicyclist: 0.577173
-    val/iou/Building: 0.857022
-    val/iou/Car: 0.750024
-    val/iou/Fence: 0.616711
-    val/iou/Pavement: 0.862738
-    val/iou/Pedestrian: 0.346237
-    val/iou/Pole: 0.018065
-    val/iou/Road: 0.960236
-    val/iou/SignSymbol: 0.233544
-    val/iou/Sky: 0.920616
-    val/iou/Tree: 0.886052
-    val/loss: 0.223639
-    val/miou: 0.638947
-    val/pixel_acc: 0.92488
+    val/iou/Bicyclist: 0.640178
+    val/iou/Building: 0.875163
+    val/iou/Car: 0.835143
+    val/iou/Fence: 0.667545
+    val/iou/Pavement: 0.869991
+    val/iou/Pedestrian: 0.404238
+    val/iou/Pole: 0.022879
+    val/iou/Road: 0.963938
+    val/iou/SignSymbol: 0.337194
+    val/iou/Sky: 0.928988
+    val/iou/Tree: 0.897843
+    val/loss: 0.208107
+    val/miou: 0.676645
+    val/pixel_acc: 0.934734
   hyper_parameters:
     _class_path: semloc.tasks.segmentation.SegmentationModule
     encoder: mobilenet_v2
@@ -62,7 +62,7 @@ training:
     - 320
     batch_size: 8
     eval_batch_size: 16
-    num_workers: 0
+    num_workers: auto
     query_traversals: null
     resplit: false
     split_gap_m: 25.0
@@ -76,30 +76,30 @@ training:
     - train
     _instantiator: lightning.pytorch.cli.instantiate_module
 metrics:
-  test/miou: 0.5475
-  test/iou/Sky: 0.899
-  test/iou/Building: 0.7586
-  test/iou/Pole: 0.0916
-  test/iou/Road: 0.9264
-  test/iou/Pavement: 0.7648
-  test/iou/Tree: 0.6937
-  test/iou/SignSymbol: 0.2674
-  test/iou/Fence: 0.2462
-  test/iou/Car: 0.7612
-  test/iou/Pedestrian: 0.3368
-  test/iou/Bicyclist: 0.2771
+  test/miou: 0.57
+  test/iou/Sky: 0.9
+  test/iou/Building: 0.7693
+  test/iou/Pole: 0.1266
+  test/iou/Road: 0.9288
+  test/iou/Pavement: 0.7582
+  test/iou/Tree: 0.6919
+  test/iou/SignSymbol: 0.3288
+  test/iou/Fence: 0.2475
+  test/iou/Car: 0.7853
+  test/iou/Pedestrian: 0.3683
+  test/iou/Bicyclist: 0.3648
   test/images: 233
-  sped/recall@1: 0.0725
-  sped/recall@5: 0.1269
-  sped/recall@10: 0.1713
+  sped/recall@1: 0.0544
+  sped/recall@5: 0.117
+  sped/recall@10: 0.1598
   sped/queries: 607
-  corridor/recall@1: 0.1712
-  corridor/recall@5: 0.4144
-  corridor/recall@10: 0.6126
+  corridor/recall@1: 0.3604
+  corridor/recall@5: 0.6216
+  corridor/recall@10: 0.7658
   corridor/queries: 111
 weights:
   path: ../../../zoo/bundles/deeplab-camvid
   format: semloc zoo bundle, float16 weights
-sha256: fbe04852d68f6cf548966d1bf2eb8b4fe96eaea690665897edcb7400573a86b7
-size: 9034740
+sha256: a6beba72fe620ace8644e2789e0c4fd6a557d799048d4d042eabcb3520916860
+size: 9034746
 license: 'Apache-2.0 (code and weights); CamVid: its authors'' research terms'

@@ -23,20 +23,20 @@ training:
     centroid_features: 7340
     features_per_image: 100
     seed: 0
-    wall_s: 139.5
+    wall_s: 40.1
   hardware: 2 CPU cores
 metrics:
-  sped/recall@1: 0.0659
-  sped/recall@5: 0.1483
-  sped/recall@10: 0.1993
+  sped/recall@1: 0.0461
+  sped/recall@5: 0.0988
+  sped/recall@10: 0.1532
   sped/queries: 607
-  corridor/recall@1: 0.1982
-  corridor/recall@5: 0.4865
-  corridor/recall@10: 0.6667
+  corridor/recall@1: 0.1261
+  corridor/recall@5: 0.4054
+  corridor/recall@10: 0.5946
   corridor/queries: 111
 weights:
   path: ../../../zoo/bundles/netvlad-sd-camvid
   format: semloc zoo bundle, float16 weights
-sha256: 6b652624376c0ecc9af75d11aa70271999e6c72ee34bda9556d6a7f0b5833de3
-size: 3928170
+sha256: f9def3d7264dd93c77fcb530c75e34febc320d8275194f59af1af44224e87cc4
+size: 3928169
 license: 'Apache-2.0 (code); MobileNetV2 ImageNet weights: torchvision''s BSD-3-Clause'

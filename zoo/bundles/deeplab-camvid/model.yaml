@@ -39,11 +39,11 @@ weights:
   file: weights.safetensors
   dtype: float16
   parameters: 4381083
-  sha256: f75cfa1bd59af716fa65010d98ae0d923ec3bc0ca41fd8f3f7331b7baf152fdb
+  sha256: 963d8b336d90c98cb2d7a96e6443cf8eae3a4f6155ca349291b8fe4af7f9ffa0
 source:
-  checkpoint: best-epoch=19.ckpt
-  checkpoint_sha256: 75c65821c9014e083c55f15deabcc279a064407013f44566313da822a9a0d0d5
+  checkpoint: best-epoch=29.ckpt
+  checkpoint_sha256: 465b26d93df146a1dafcd53e9aed112f11800e7e8237b151beebc596973c5537
   lightning_class: semloc.tasks.segmentation.SegmentationModule
-  epoch: 19
-  global_step: 900
+  epoch: 29
+  global_step: 1350
 created_with: semloc 0.1.0

@@ -30,7 +30,7 @@ data:
   - 320
   batch_size: 8
   eval_batch_size: 16
-  num_workers: 0
+  num_workers: auto
   query_traversals: null
   resplit: false
   split_gap_m: 25.0

@@ -36,7 +36,7 @@ weights:
   file: weights.safetensors
   dtype: float16
   parameters: 1852736
-  sha256: 9979a3778761de2be0abd73a9e4993e5b2e43df3ffe416bf41a50d5a18f7f6e2
+  sha256: 919c45028309ffdb6c37e9d4ca1d0ccd8f2db853aba3456fb70991959d31861d
 source:
   builder: scripts/build_real_zoo.py
 created_with: semloc 0.1.0

@@ -9,7 +9,7 @@ model:
   centroid_features: 7340
   features_per_image: 100
   seed: 0
-  wall_s: 139.5
+  wall_s: 40.1
 data:
   image_size:
   - 120
