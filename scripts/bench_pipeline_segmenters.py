@@ -1,8 +1,18 @@
 """How good the segmenters of a finished pipeline run are: teacher and student (the
-``retrain`` stage, Retrained-1 or the class-balanced student) per condition.
+``retrain`` stage, Retrained-1 or the class-balanced student) per condition, and with
+``--oracle`` the ceiling the student is measured against.
 
     python scripts/bench_pipeline_segmenters.py --run runs/pipeline/synthtown_default \
-        [--per-condition 60] [--name synthtown_default_pipeline]
+        [--per-condition 60] [--name synthtown_default_pipeline] [--oracle]
+
+``--oracle`` trains, in ``<run>/oracle/``, the run's own retrain section (its config,
+overrides, epochs and augmentation; from the teacher when the run's student started
+there) on the ground-truth labels of the train/val query images of every traversal,
+with the student's budget: as many steps per epoch as the student had (a random
+share of the batches each epoch, ``limit_train_batches``), so true target labels
+replace pseudo labels at the same cost. The fit
+resumes from its ``last.ckpt`` (a finished one trains no further). ``gap_closed`` is then
+(student - teacher) / (oracle - teacher) of the means.
 
 mIoU per condition on the run's test-split query images (never pseudo-labelled: the
 class-balanced selection takes train/val images only, the thesis selection removes its
@@ -22,9 +32,11 @@ from pathlib import Path
 
 import numpy as np
 from bench_segmentation import REPO, load, per_condition_miou
+from bench_self_training import oracle_table
 
 from semloc.data.table import GeoImageTable
 from semloc.io import write_json_atomic
+from semloc.pipeline.training import fit
 
 SIZE = (120, 160)
 
@@ -43,18 +55,47 @@ def test_queries(run: Path) -> GeoImageTable:
     return queries
 
 
+def train_rows(table: GeoImageTable) -> int:
+    """How many images a segmentation training set trains on (split train)."""
+    return int((table.column("split") == "train").sum())
+
+
+def train_oracle(run: Path) -> str:
+    """The run's retrain section fitted on the target's ground-truth labels (see above)."""
+    folder = run / "oracle"
+    cfg = json.loads((run / "pipeline_config.json").read_text())
+    seg = cfg["segmentation"]
+    split = GeoImageTable.load(stage_outputs(run, "split")["table"])
+    training = oracle_table(split, folder / "set", seed=cfg["data"]["seed"])
+    student = GeoImageTable.load(stage_outputs(run, "pseudo_labels")["training"])
+    share = train_rows(student) / train_rows(GeoImageTable.load(training))
+    table = {"root": str(training), "format": None, "generate": None, "resplit": False}
+    overrides: dict = {
+        "data": {**table, "query_traversals": None},
+        "seed_everything": cfg["data"]["seed"],
+        "trainer": {"limit_train_batches": min(1.0, share)},
+    }
+    if seg["init_from_teacher"]:
+        teacher = stage_outputs(run, "teacher")["ckpt"]
+        overrides["model"] = {"init_args": {"init_checkpoint": teacher}}
+    return str(fit(seg["retrain"], folder, overrides))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, required=True)
     parser.add_argument("--per-condition", type=int, default=60)
     parser.add_argument("--name", default="synthtown_default_pipeline")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/segmentation.json")
+    parser.add_argument("--oracle", action="store_true", help="train and score the oracle too")
     args = parser.parse_args()
     queries = test_queries(args.run)
     models = {
         "teacher": stage_outputs(args.run, "teacher")["ckpt"],
         "student": stage_outputs(args.run, "retrain")["ckpt"],
     }
+    if args.oracle:
+        models["oracle"] = train_oracle(args.run)
     scores = {}
     for name, ckpt in models.items():
         miou = per_condition_miou(load(Path(ckpt)), queries, SIZE, args.per_condition)
@@ -64,9 +105,14 @@ def main() -> int:
         per = ", ".join(f"{c} {v:.3f}" for c, v in s.items())
         print(f"{name}: mean {means[name]:.3f} | {per}")
     payload = json.loads(args.out.read_text())
+    gap = {}
+    if "oracle" in means and means["oracle"] != means["teacher"]:
+        gain = means["student"] - means["teacher"]
+        gap = {"gap_closed": round(gain / (means["oracle"] - means["teacher"]), 3)}
     payload[args.name] = {
         **scores,
         "mean_miou": means,
+        **gap,
         "run": str(args.run),
         "images_per_condition": args.per_condition,
         "command": " ".join(["python", "scripts/bench_pipeline_segmenters.py", *sys.argv[1:]]),

@@ -281,3 +281,43 @@ def test_fit_passes_each_config_as_a_repeated_config_argument(tmp_path, monkeypa
     assert training.fit(section, tmp_path, {}).name == "last.ckpt"
     configs = ["--config", "/a.yaml", "--config", "/b.yaml"]
     assert seen[0][:6] == ["fit", *configs, "--trainer.max_epochs=1"]
+
+
+PIPELINE_CONFIGS = sorted(PIPELINE_FOLDER.rglob("*.yaml"))
+
+
+@pytest.mark.parametrize("config", PIPELINE_CONFIGS, ids=lambda p: p.stem)
+def test_every_shipped_pipeline_config_validates(config):
+    from semloc.pipeline.config import load_config
+
+    cfg = load_config(config)
+    assert cfg["netvlad"]["ld"]["config"] and cfg["evaluation"]["radius_m"] > 0
+
+
+def test_each_ablation_changes_only_what_it_names():
+    # configs/pipeline/ablations/: the default benchmark with one part changed (docs/pipeline.md)
+    from semloc.pipeline.config import load_config
+
+    default = load_config(PIPELINE_FOLDER / "synthtown_default.yaml")
+    ablations = PIPELINE_FOLDER / "ablations"
+
+    def changed(name: str) -> set[str]:
+        cfg = load_config(ablations / f"{name}.yaml")
+        return {
+            f"{section}.{field}"
+            for section in ("segmentation", "netvlad")
+            for field in cfg[section]
+            if cfg[section][field] != default[section][field]
+        }
+
+    assert changed("cbst_with_source") == {"segmentation.horizon_adjusted_source"}
+    assert changed("old_training") == {"netvlad.ld", "netvlad.sd"}
+    old_step = load_config(ablations / "old_training.yaml")["netvlad"]["sd"]["overrides"]
+    assert set(old_step["model"]["init_args"].values()) == {False}
+    assert changed("thesis_selection") == {
+        "segmentation.selection",
+        "segmentation.per_traversal",
+        "segmentation.init_from_teacher",
+        "segmentation.query_traversals",
+        "segmentation.retrain",
+    }
