@@ -10,9 +10,9 @@ overrides, epochs and augmentation; from the teacher when the run's student star
 there) on the ground-truth labels of the train/val query images of every traversal,
 with the student's budget: as many steps per epoch as the student had (a random
 share of the batches each epoch, ``limit_train_batches``), so true target labels
-replace pseudo labels at the same cost. The fit
-resumes from its ``last.ckpt`` (a finished one trains no further). ``gap_closed`` is then
-(student - teacher) / (oracle - teacher) of the means.
+replace pseudo labels at the same cost. The fit resumes from its ``last.ckpt`` (a
+finished one trains no further). ``gap_closed`` is then (student - teacher) / (oracle -
+teacher) of the means.
 
 mIoU per condition on the run's test-split query images (never pseudo-labelled: the
 class-balanced selection takes train/val images only, the thesis selection removes its

@@ -2,7 +2,7 @@
 
 :func:`semloc.data.datasets.build_transform` without augmentation is ``A.Resize`` (cv2)
 then ``A.ToFloat(255)`` and ``ToTensorV2``; :func:`input_tensor` does the same with cv2
-alone, value for value (tests/test_zoo_preprocess.py compares them), so inference
+alone, value for value (tests/test_zoo.py compares them), so inference
 (``semloc localize``, the zoo models) does not import albumentations, which costs about
 0.75 s of a cold start.
 """
