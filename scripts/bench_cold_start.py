@@ -8,7 +8,7 @@ every torch command pays), ``semloc --help`` and ``semloc localize --bundle
 localizer-synthtown-small zoo/samples/night-000112.png --json`` (one image, the demo
 localizer). The baseline runs from a temporary ``git worktree`` of ``REV`` put first on
 ``PYTHONPATH``, with the same interpreter and packages. Also records, per tree, which
-of the libraries that inference does not need the localize path imports. Medians go in
+of the libraries that inference does not need a localize run imports. Medians go in
 benchmarks/results/cold_start.json with the ratios baseline / this tree.
 """
 
@@ -39,7 +39,10 @@ COMMANDS = {
     "help": ["-m", "semloc", "--help"],
     "localize": ["-m", "semloc", *LOCALIZE],
 }
-UNNEEDED = ("albumentations", "lightning", "torchmetrics", "matplotlib", "scipy", "torchvision")
+UNNEEDED = (
+    *("albumentations", "lightning", "torchmetrics", "matplotlib", "scipy", "torchvision"),
+    *("segmentation_models_pytorch", "torch._dynamo"),
+)
 
 
 def timed(tree: Path, args: list[str]) -> float:
@@ -51,10 +54,11 @@ def timed(tree: Path, args: list[str]) -> float:
 
 
 def imported(tree: Path) -> list[str]:
-    """The libraries of :data:`UNNEEDED` that importing the localize path pulls in."""
+    """The libraries of :data:`UNNEEDED` that one localize run has imported when it ends."""
     code = (
-        "import sys, semloc.zoo.cli, semloc.zoo.localizer; "
-        f"print(','.join(m for m in {UNNEEDED!r} if m in sys.modules))"
+        "import contextlib, io, sys; from semloc.cli import main; "
+        f"contextlib.redirect_stdout(io.StringIO()).__enter__(); main({LOCALIZE!r}); "
+        f"sys.__stdout__.write(','.join(m for m in {UNNEEDED!r} if m in sys.modules))"
     )
     env = {**os.environ, "PYTHONPATH": str(tree)}
     out = subprocess.run([sys.executable, "-c", code], cwd=tree, env=env, check=True,

@@ -8,7 +8,8 @@ import torchvision
 
 from semloc.errors import SemlocInputError
 from semloc.models import BACKBONES, NetVLAD, PlaceRecognitionNet, build_backbone
-from semloc.models.backbones import imagenet_weights_path, load_weights
+from semloc.models.backbones import _spec, imagenet_weights_path, load_weights
+from semloc.models.mobilenet_v2 import mobilenet_v2_features
 
 
 @cache
@@ -125,6 +126,34 @@ def test_keys_are_those_of_the_torchvision_network():
     with torch.device("meta"):
         source_keys = set(torchvision.models.alexnet().state_dict())
     assert set(_random("alexnet").state_dict()) < source_keys
+
+
+def test_mobilenet_v2_without_torchvision_is_torchvisions_network():
+    """Same tensors from the same seed, the same outputs, and the same random draws used:
+    a seeded run gives the same numbers whichever implementation builds the backbone."""
+    torch.manual_seed(0)
+    source = torchvision.models.mobilenet_v2().features.eval()
+    after_source = torch.rand(3)
+    torch.manual_seed(0)
+    ours = mobilenet_v2_features().eval()
+    assert torch.equal(torch.rand(3), after_source)
+    state, expected = ours.state_dict(), source.state_dict()
+    assert list(state) == list(expected)
+    assert all(torch.equal(state[k], expected[k]) for k in expected)
+    images = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        assert torch.equal(ours(images), source(images))
+
+
+@pytest.mark.parametrize("name", ["alexnet", "vgg16", "resnet18", "mobilenet_v2"])
+def test_the_weights_files_are_torchvisions(name):
+    weights = {
+        "alexnet": torchvision.models.AlexNet_Weights,
+        "vgg16": torchvision.models.VGG16_Weights,
+        "resnet18": torchvision.models.ResNet18_Weights,
+        "mobilenet_v2": torchvision.models.MobileNet_V2_Weights,
+    }[name]
+    assert _spec(name).weights.url == weights.IMAGENET1K_V1.url
 
 
 def test_imagenet_file_in_the_hub_cache_is_used(empty_torch_home):

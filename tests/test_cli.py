@@ -10,6 +10,8 @@ import pytest
 
 from semloc.cli import main
 
+REPO = Path(__file__).resolve().parents[1]
+
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
@@ -129,6 +131,14 @@ def test_segment_adjust_horizon_moves_source_city_to_target(tiny, tmp_path, caps
     assert abs(after - target) < 0.03
 
 
+def _imported_after(statement: str, modules: tuple[str, ...]) -> list[str]:
+    """Which of ``modules`` a fresh interpreter has imported after running ``statement``."""
+    listed = f"','.join(m for m in {modules!r} if m in sys.modules)"
+    code = f"import sys; {statement}; sys.__stdout__.write({listed})"
+    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return [m for m in found.stdout.strip().split(",") if m]
+
+
 def test_the_command_line_is_built_without_importing_the_heavy_libraries():
     # `semloc --help` must start fast: torch & co. are imported by the commands that use them
     heavy = (
@@ -141,23 +151,23 @@ def test_the_command_line_is_built_without_importing_the_heavy_libraries():
         "torchmetrics",
         "aiohttp",
     )
-    code = (
-        "import sys, semloc.cli as cli; cli.build_parser(); "
-        f"print(','.join(m for m in {heavy!r} if m in sys.modules))"
-    )
-    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert found.stdout.strip() == ""
+    assert _imported_after("import semloc.cli as cli; cli.build_parser()", heavy) == []
+    assert _imported_after("import semloc.cli, torch", heavy) == ["torch"]  # the probe sees one
 
 
 def test_localize_imports_no_training_or_plotting_library():
     # `semloc localize` is a cold start per image: only what inference needs is imported
-    unused = ("albumentations", "lightning", "torchmetrics", "matplotlib", "scipy", "tensorboard")
-    code = (
-        "import sys, semloc.zoo.cli, semloc.zoo.localizer; "
-        f"print(','.join(m for m in {unused!r} if m in sys.modules))"
+    unused = (
+        *("albumentations", "lightning", "torchmetrics", "matplotlib", "scipy", "tensorboard"),
+        *("segmentation_models_pytorch", "torchvision", "torch._dynamo"),  # 3 s of imports
     )
-    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert found.stdout.strip() == ""
+    image = REPO / "zoo" / "samples" / "night-000112.png"
+    run = (
+        "import contextlib, io; from semloc.cli import main; "
+        "contextlib.redirect_stdout(io.StringIO()).__enter__(); "
+        f"main(['localize', '--bundle', 'localizer-synthtown-small', {str(image)!r}, '--json'])"
+    )
+    assert _imported_after(run, unused) == []
 
 
 def test_evaluate_reports_each_difference_with_its_paired_interval(tiny, tmp_path):

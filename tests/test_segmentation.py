@@ -108,6 +108,30 @@ def test_bad_stride_or_rates_name_the_field(field, value):
         SegmentationModule(encoder="mobilenet_v2", encoder_weights=None, **{field: value})
 
 
+@pytest.mark.parametrize("depth", [3, 4, 5])
+@pytest.mark.parametrize("stride", [8, 16])
+def test_the_plain_torch_network_is_smps(depth, stride):
+    """The same tensor names, and with smp's tensors (batch-norm statistics made
+    non-trivial) the same logits, in eval mode and at an input size the rates follow."""
+    torch.manual_seed(depth * stride)
+    sizes = {"encoder_depth": depth, "decoder_channels": 32, "output_stride": stride}
+    smp_net = build_deeplabv3plus("mobilenet_v2", None, atrous_rates="auto", **sizes)
+    for module in smp_net.modules():
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.2, 0.2)
+            module.running_var.uniform_(0.5, 2.0)
+    plain = build_deeplabv3plus(
+        "mobilenet_v2", None, atrous_rates="auto", implementation="torch", **sizes
+    )
+    assert list(plain.state_dict()) == list(smp_net.state_dict())
+    plain.load_state_dict(smp_net.state_dict())
+    images = torch.rand(2, 3, 90, 120)
+    with torch.no_grad():
+        torch.testing.assert_close(plain.eval()(images), smp_net.eval()(images))
+    with pytest.raises(SemlocInputError, match="implementation 'torch'"):
+        build_deeplabv3plus("resnet18", None, implementation="torch")
+
+
 def test_stride_and_rates_survive_a_zoo_bundle(tmp_path):
     from semloc.zoo.export import export_network
     from semloc.zoo.model import load

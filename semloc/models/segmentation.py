@@ -41,9 +41,8 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Literal, cast
+from typing import Any, Literal, cast
 
-import segmentation_models_pytorch as smp
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -56,6 +55,7 @@ from semloc.models.backbones import (
     imagenet_weights_path,
     load_state_dict_file,
 )
+from semloc.models.deeplabv3plus import DeepLabV3PlusMobileNetV2
 
 Triple = tuple[float, float, float]
 AtrousRates = Sequence[int] | Literal["auto"]
@@ -64,6 +64,13 @@ SMP_ATROUS_RATES = (12, 24, 36)
 """smp's ASPP rates: what a network built without ``atrous_rates`` (every checkpoint and
 bundle made before the option) uses."""
 OUTPUT_STRIDES = (8, 16)
+Implementation = Literal["smp", "torch"]
+IMPLEMENTATIONS: tuple[Implementation, ...] = ("smp", "torch")
+TORCH_ONLY = ("mobilenet_v2",)  # encoders the plain-torch network has
+DeepLab = Any
+"""smp's ``DeepLabV3Plus`` or :class:`DeepLabV3PlusMobileNetV2`: the same attributes
+(``encoder.output_stride``, ``decoder.aspp``), typed loosely so that naming smp's class
+does not import smp."""
 _DEEPLAB_RATES, _DEEPLAB_FEATURE_SIDE = (6, 12, 18), 33  # DeepLabV3: 513-pixel crops at OS 16
 
 
@@ -106,7 +113,7 @@ class SegmentationNet(nn.Module):
 
     def __init__(
         self,
-        model: smp.DeepLabV3Plus,
+        model: DeepLab,
         encoder: str,
         num_classes: int,
         mean: Triple,
@@ -140,7 +147,7 @@ class SegmentationNet(nn.Module):
         return self.model(x)[..., :h, :w]
 
 
-def _aspp_convolutions(model: smp.DeepLabV3Plus) -> list[nn.Conv2d]:
+def _aspp_convolutions(model: DeepLab) -> list[nn.Conv2d]:
     """The three dilated 3x3 convolutions of the ASPP (separable or not)."""
     branches = model.decoder.aspp[0].convs[1:4]
     return [
@@ -151,7 +158,7 @@ def _aspp_convolutions(model: smp.DeepLabV3Plus) -> list[nn.Conv2d]:
     ]
 
 
-def set_atrous_rates(model: smp.DeepLabV3Plus, rates: Sequence[int]) -> None:
+def set_atrous_rates(model: DeepLab, rates: Sequence[int]) -> None:
     """Set the ASPP's dilations (and the padding that keeps the map's size) to ``rates``."""
     for conv, rate in zip(_aspp_convolutions(model), rates, strict=True):
         conv.dilation = conv.padding = (rate, rate)
@@ -165,6 +172,7 @@ def build_deeplabv3plus(
     decoder_channels: int = 256,
     output_stride: int = 16,
     atrous_rates: AtrousRates | None = None,
+    implementation: Implementation = "smp",
 ) -> SegmentationNet:
     """DeepLabV3+ with the named encoder (see the module docstring).
 
@@ -173,8 +181,11 @@ def build_deeplabv3plus(
     random initialisation. ``encoder_depth`` (3-5) and ``decoder_channels`` size the
     network (smp's arguments; encoder stages beyond the depth are dropped).
     ``output_stride`` 8 or 16; ``atrous_rates`` three ASPP rates, ``"auto"`` (they follow
-    the input size) or None (smp's 12/24/36). Raises :class:`SemlocInputError` at once
-    when weights are not available locally and the Hugging Face Hub is offline.
+    the input size) or None (smp's 12/24/36). ``implementation`` ``"torch"`` builds the
+    same network (names, tensors, logits) without importing smp, for encoder
+    ``mobilenet_v2`` only (:mod:`semloc.models.deeplabv3plus`; what zoo bundles load).
+    Raises :class:`SemlocInputError` at once when weights are not available locally and
+    the Hugging Face Hub is offline.
     """
     key = encoder.strip().lower().replace("-", "_")
     if key not in _FROM_HUB:
@@ -185,20 +196,30 @@ def build_deeplabv3plus(
             f"{encoder_depth} and {decoder_channels}"
         )
     rates = _checked_rates(atrous_rates)
+    if implementation not in IMPLEMENTATIONS or (
+        implementation == "torch" and key not in TORCH_ONLY
+    ):
+        raise SemlocInputError(
+            f"implementation {implementation!r}: 'smp', or 'torch' with encoder "
+            f"{', '.join(TORCH_ONLY)}"
+        )
     if output_stride not in OUTPUT_STRIDES:
         raise SemlocInputError(f"output_stride must be 8 or 16, got {output_stride!r}")
     hub = encoder_weights == "imagenet" and _FROM_HUB[key]
     if hub:
         _require_hub_weights(key)
-    sizes = {
+    sizes: dict[str, Any] = {
         "encoder_depth": encoder_depth,
         "encoder_output_stride": output_stride,
         "decoder_channels": decoder_channels,
         "decoder_atrous_rates": SMP_ATROUS_RATES if rates == "auto" else rates,
         "classes": num_classes,
     }
-    model = _smp_model(key, hub, sizes)
-    _drop_unused_stages(model.encoder, key, encoder_depth)
+    if implementation == "torch":
+        model: DeepLab = DeepLabV3PlusMobileNetV2(**sizes)  # only the stages it runs
+    else:
+        model = _smp_model(key, hub, sizes)
+        _drop_unused_stages(model.encoder, key, encoder_depth)
     if encoder_weights is not None and not hub:
         path = (
             imagenet_weights_path(key) if encoder_weights == "imagenet" else Path(encoder_weights)
@@ -230,9 +251,11 @@ def _checked_rates(atrous_rates: AtrousRates | None) -> tuple[int, int, int] | L
     return rates[0], rates[1], rates[2]
 
 
-def _smp_model(smp_name: str, hub: bool, sizes: dict) -> smp.DeepLabV3Plus:
+def _smp_model(smp_name: str, hub: bool, sizes: dict) -> DeepLab:
     """smp's DeepLabV3+ of these ``sizes``, its encoder loaded by smp from the hub when
     ``hub``."""
+    import segmentation_models_pytorch as smp  # on use: see semloc.models.deeplabv3plus
+
     if not hub:
         return smp.DeepLabV3Plus(encoder_name=smp_name, encoder_weights=None, **sizes)
     try:
@@ -296,6 +319,8 @@ def _hub_offline() -> bool:
 
 
 def _hub_files(smp_name: str) -> tuple[str, str, tuple[str, ...]]:
+    import segmentation_models_pytorch as smp
+
     settings = smp.encoders.encoders[smp_name]["pretrained_settings"]["imagenet"]
     return settings["repo_id"], settings["revision"], ("config.json", "model.safetensors")
 

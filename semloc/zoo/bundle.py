@@ -183,10 +183,19 @@ def write_yaml(path: Path, obj: Any) -> None:
     write_text_atomic(path, yaml.safe_dump(plain(obj), sort_keys=False, allow_unicode=True))
 
 
+SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""``yaml.safe_load``'s loader, in C where PyYAML was built with libyaml (several times
+faster: part of every bundle load)."""
+
+
 def read_yaml(path: Path, what: str, required: Iterable[str] = ()) -> dict[str, Any]:
-    """A YAML mapping with the ``required`` keys, read with ``yaml.safe_load`` (which builds
-    no objects), or a one-line error naming ``path``."""
-    return read_mapping(path, what, required, yaml.safe_load, (yaml.YAMLError,), "YAML")
+    """A YAML mapping with the ``required`` keys, read by the safe loader (which builds no
+    objects), or a one-line error naming ``path``."""
+
+    def safe_load(text: str) -> Any:
+        return yaml.load(text, Loader=SAFE_LOADER)
+
+    return read_mapping(path, what, required, safe_load, (yaml.YAMLError,), "YAML")
 
 
 SHA256: Check = (is_sha256, "a lowercase hex sha256 digest")
