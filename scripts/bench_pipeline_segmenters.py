@@ -36,6 +36,7 @@ from bench_self_training import oracle_table
 
 from semloc.data.table import GeoImageTable
 from semloc.io import write_json_atomic
+from semloc.pipeline.stages import table_overrides
 from semloc.pipeline.training import fit
 
 SIZE = (120, 160)
@@ -69,9 +70,8 @@ def train_oracle(run: Path) -> str:
     training = oracle_table(split, folder / "set", seed=cfg["data"]["seed"])
     student = GeoImageTable.load(stage_outputs(run, "pseudo_labels")["training"])
     share = train_rows(student) / train_rows(GeoImageTable.load(training))
-    table = {"root": str(training), "format": None, "generate": None, "resplit": False}
     overrides: dict = {
-        "data": {**table, "query_traversals": None},
+        "data": table_overrides(str(training)),
         "seed_everything": cfg["data"]["seed"],
         "trainer": {"limit_train_batches": min(1.0, share)},
     }

@@ -311,6 +311,10 @@ def test_each_ablation_changes_only_what_it_names():
         }
 
     assert changed("cbst_with_source") == {"segmentation.horizon_adjusted_source"}
+    assert changed("cbst_source_multiscale") == {
+        "segmentation.horizon_adjusted_source",
+        "segmentation.label_scales",
+    }
     assert changed("old_training") == {"netvlad.ld", "netvlad.sd"}
     old_step = load_config(ablations / "old_training.yaml")["netvlad"]["sd"]["overrides"]
     assert set(old_step["model"]["init_args"].values()) == {False}

@@ -72,6 +72,8 @@ def test_validate_fills_defaults_and_resolves_fit_configs():
         (lambda r: r["data"].update(split_variants=[0, 0]), "data.split_variants: expected"),
         (lambda r: r["data"].update(split_variants=[-1]), "data.split_variants: expected"),
         (lambda r: r["data"].update(split_by="metres"), "data.split_by: one of length"),
+        (lambda r: r["segmentation"].update(label_scales=[1, 0]), "label_scales: expected a"),
+        (lambda r: r["segmentation"].update(label_scales=[]), "label_scales: expected a"),
         (
             lambda r: r.update(
                 hybrid={"pairs": {"h": {"inputs": ["ld_netvlad", "sd_netvlad"], "rule": "max"}}}

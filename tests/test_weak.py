@@ -196,25 +196,54 @@ def test_predict_masks_outputs_load_and_resume(synthtown, predicted):
     assert read_confidence(out / "confidence.csv").equals(confidence)
 
 
+def _overcast_at_48x64(synthtown, out, model, **options) -> GeoImageTable:
+    """``predict_masks`` of the overcast traversal by ``model`` at a 48x64 input."""
+    return predict_masks(
+        None,
+        synthtown.root,
+        out,
+        traversals=["overcast"],
+        image_size=(48, 64),
+        model=model,
+        progress=False,
+        **options,
+    )
+
+
 def test_predict_masks_resizes_probabilities_back(synthtown, tmp_path):
     def uniform_model(images: torch.Tensor) -> torch.Tensor:
         probs = torch.full((len(images), N_CLASSES, 24, 32), 0.5 / (N_CLASSES - 1))
         probs[:, ROAD] = 0.5
         return probs
 
-    table = predict_masks(
-        None,
-        synthtown.root,
-        tmp_path / "p",
-        traversals=["overcast"],
-        image_size=(48, 64),
-        model=uniform_model,
-        progress=False,
-    )
+    table = _overcast_at_48x64(synthtown, tmp_path / "p", uniform_model)
     done = table.df["label_path"] != ""
     assert set(table.df.loc[done, "traversal"]) == {"overcast"}
     label = load_label(table.resolve(table.df.loc[done, "label_path"].iloc[0]))
     assert label.shape == (72, 96) and (label == ROAD).all()
+
+
+def test_predict_masks_averages_the_scales(synthtown, tmp_path):
+    """Scales 1 and 2 of a model that calls road at one input size and sky at the other:
+    the averaged probabilities are 1/2 each, so the confidence map reads 128 (of 255)."""
+    seen = []
+
+    def size_model(images: torch.Tensor) -> torch.Tensor:
+        seen.append(tuple(images.shape[-2:]))
+        probs = torch.zeros(len(images), N_CLASSES, *images.shape[-2:])
+        probs[:, ROAD if images.shape[-2] == 48 else SKY] = 1.0
+        return probs
+
+    table = _overcast_at_48x64(synthtown, tmp_path / "p", size_model, scales=(1.0, 2.0))
+    assert set(seen) == {(48, 64), (96, 128)}
+    row = table.df.index[table.df["label_path"] != ""][0]
+    label = load_label(table.resolve(table.df.at[row, "label_path"]))
+    maxprob = load_label(
+        tmp_path / "p" / table.df.at[row, "label_path"].replace("labels", "maxprob", 1)
+    )
+    assert np.isin(label, [ROAD, SKY]).all() and (maxprob == 128).all()
+    with pytest.raises(SemlocInputError, match="scales: expected positive factors"):
+        predict_masks(None, synthtown.root, tmp_path / "q", model=size_model, scales=(1.0, 0.0))
 
 
 def test_predict_masks_errors(synthtown, tmp_path):

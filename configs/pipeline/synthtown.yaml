@@ -8,13 +8,21 @@ data:
   seed: 0
 segmentation:
   source: source-city       # labelled source set, relative to the data folder (CamVid's stand-in)
-  per_traversal: 40         # pseudo-labelled images selected per query traversal
+  # Self-training as measured best (docs/training.md, "Self-training"): class-balanced
+  # pixel labels (CBST) of the daytime traversals only, where the teacher's labels are
+  # cleanest (the thesis also pseudo-labelled daytime traversals, Section 3.2), and a
+  # student that starts from the teacher, trained with the `conditions` augmentation
+  # (night, fog, rain, snow made synthetically). `selection: thesis` is the thesis's
+  # image-level selection (configs/pipeline/ablations/thesis_selection.yaml).
+  selection: class_balanced
+  init_from_teacher: true
+  query_traversals: [overcast, sunny, long-term, streetview]
   teacher:
     config: ../segmentation/synthtown_source.yaml
     overrides: {trainer: {max_epochs: 6}}
   retrain:
     config: ../segmentation/synthtown_retrain1.yaml
-    overrides: {trainer: {max_epochs: 6}}
+    overrides: {trainer: {max_epochs: 6}, data: {augment: conditions}}
 netvlad:
   ld:
     config: ../netvlad/synthtown_rgb.yaml
@@ -42,8 +50,6 @@ evaluation:
 quick:                      # checks the wiring, not the numbers
   data: {synthtown: tiny}
   segmentation:
-    per_traversal: 3
-    min_classes: 1            # a 3-epoch teacher labels few classes: any confident mask counts
     teacher: {overrides: {trainer: {max_epochs: 3}, data: {batch_size: 4}}}
     retrain: {overrides: {trainer: {max_epochs: 6}, data: {batch_size: 4}}}
   netvlad:                  # tiny's training section is ~27 m long: negatives beyond 12 m

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "keep_fraction": ((int, float), 0.5),  # class_balanced: share of each class's pixels
         "rounds": (int, 1),  # class_balanced: the student re-labels and a new one trains
         "init_from_teacher": (bool, False),  # a student starts from the model that labelled
+        "label_scales": (list, [1.0]),  # input scales averaged when pseudo-labelling
         "image_size": (list, None),
         "teacher": (dict, None),  # required unless reuse
         "retrain": (dict, None),
@@ -247,9 +249,10 @@ def _hybrid_pairs(pairs: Mapping) -> dict[str, dict]:
 
 
 def _check_self_training(seg: Mapping) -> None:
-    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, and
-    several rounds only for the class-balanced mode without the source set (a round
-    re-labels the target images; Retrained-2's source images have no new labels)."""
+    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, positive
+    label scales, and several rounds only for the class-balanced mode without the source
+    set (a round re-labels the target images; Retrained-2's source images have no new
+    labels)."""
     if seg["selection"] not in SELECTIONS:
         raise SemlocInputError(
             f"segmentation.selection: one of {', '.join(SELECTIONS)}, got {seg['selection']!r}"
@@ -260,6 +263,14 @@ def _check_self_training(seg: Mapping) -> None:
         )
     if seg["rounds"] < 1:
         raise SemlocInputError(f"segmentation.rounds: expected >= 1, got {seg['rounds']}")
+    scales = seg["label_scales"]
+    if not scales or not all(
+        isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and s > 0
+        for s in scales
+    ):
+        raise SemlocInputError(
+            f"segmentation.label_scales: expected a list of positive factors, got {scales!r}"
+        )
     if seg["rounds"] > 1 and (
         seg["selection"] != "class_balanced" or seg["horizon_adjusted_source"]
     ):

@@ -201,6 +201,7 @@ def _pseudo_labels(ctx: Context) -> Outputs:
         traversals=traversals,
         image_size=seg["image_size"],
         progress=ctx.progress,
+        scales=seg["label_scales"],
     )
     localization = _localization_table(ctx, _select(ctx, predicted, selected, traversals))
     # the target's horizon, from the teacher's masks of its images (no target ground truth)
@@ -261,7 +262,7 @@ def _select(ctx: Context, predicted: Path, selected: Path, traversals: list[str]
     return rest
 
 
-def _on_table(root: str, **extra: Any) -> dict[str, Any]:
+def table_overrides(root: str, **extra: Any) -> dict[str, Any]:
     """``data`` overrides that make a fit read a table the pipeline wrote, as it is: its
     manifest (no reader format), its split (no resplit), all of its rows."""
     return {
@@ -293,10 +294,11 @@ def _retrain(ctx: Context) -> Outputs:
                 traversals=traversals,
                 image_size=seg["image_size"],
                 progress=ctx.progress,
+                scales=seg["label_scales"],
             )
             _select(ctx, folder / "predicted", folder / "selected", traversals)
             training = str(folder / "selected")
-        overrides: dict[str, Any] = {"data": _on_table(training)}
+        overrides: dict[str, Any] = {"data": table_overrides(training)}
         if seg["init_from_teacher"]:
             overrides["model"] = {"init_args": {"init_checkpoint": labeller}}
         labeller = ctx.fit(seg["retrain"], overrides, folder)
@@ -327,7 +329,7 @@ def _masks(ctx: Context) -> Outputs:
 
 def _netvlad(part: str) -> Callable[[Context], Outputs]:
     def run(ctx: Context) -> Outputs:
-        data = _on_table(ctx.localization())
+        data = table_overrides(ctx.localization())
         if part == "sd":
             data["mask_dir"] = ctx.outputs["masks"]["mask_dir"]
         overrides = {
@@ -356,7 +358,7 @@ def _stores(ctx: Context) -> Outputs:
 def _fusion(ctx: Context) -> Outputs:
     stores = ctx.outputs["stores"]
     overrides = {
-        "data": _on_table(ctx.localization(), descriptor_stores=[stores["sd"], stores["ld"]])
+        "data": table_overrides(ctx.localization(), descriptor_stores=[stores["sd"], stores["ld"]])
     }
     return {"ckpt": ctx.fit(ctx.cfg["fusion"], overrides)}
 
@@ -407,7 +409,14 @@ def _section(*path: str) -> Callable[[dict], Any]:
     return pick
 
 
-SELF_TRAINING_FIELDS = ("selection", "keep_fraction", "rounds", "init_from_teacher", "image_size")
+SELF_TRAINING_FIELDS = (
+    "selection",
+    "keep_fraction",
+    "rounds",
+    "init_from_teacher",
+    "image_size",
+    "label_scales",
+)
 
 
 def _segmentation_settings(part: str) -> Callable[[dict], Any]:

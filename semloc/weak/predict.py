@@ -28,8 +28,9 @@ the images that have all three files and a row.
 from __future__ import annotations
 
 import csv
+import math
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -168,7 +169,27 @@ def _batches(
         yield rows, sizes, torch.stack(inputs)
 
 
-def _probabilities(model: SegmentationFn, inputs: Tensor) -> Tensor:
+def _probabilities(model: SegmentationFn, inputs: Tensor, scales: Sequence[float]) -> Tensor:
+    """The class probabilities of a batch, averaged over ``scales``: each scale runs the
+    model on the batch resized by that factor and brings its probabilities back to the
+    batch's size: multi-scale testing, as DeepLabV3+ is evaluated, for pseudo labels (on
+    SynthTown `default` scales 1 and 1.5 did not give a better student; docs/training.md)."""
+    per_scale = [_checked(model, _resized(inputs, scale)) for scale in scales]
+    if len(per_scale) == 1:
+        return per_scale[0]
+    size = (inputs.shape[-2], inputs.shape[-1])
+    return torch.stack([_at_size(probs, size) for probs in per_scale]).mean(dim=0)
+
+
+def _resized(inputs: Tensor, scale: float) -> Tensor:
+    """(B, 3, H, W) images resized bilinearly by ``scale`` (each side at least one pixel)."""
+    if scale == 1.0:
+        return inputs
+    size = [max(1, round(side * scale)) for side in inputs.shape[-2:]]
+    return F.interpolate(inputs, size=size, mode="bilinear", align_corners=False)
+
+
+def _checked(model: SegmentationFn, inputs: Tensor) -> Tensor:
     """Run the model on a batch and check that it returned class probabilities."""
     with torch.no_grad():
         probs = torch.as_tensor(model(inputs)).float().cpu()
@@ -227,6 +248,7 @@ def predict_masks(
     image_size: tuple[int, int] | None = None,
     model: SegmentationFn | None = None,
     progress: bool = True,
+    scales: Sequence[float] = (1.0,),
 ) -> GeoImageTable:
     """Segment every image of ``data`` and write labels, colour images and confidences.
 
@@ -246,6 +268,8 @@ def predict_masks(
         model: any callable mapping (B, 3, H, W) images in [0, 1] to (B, 11, h, w)
             softmax probabilities, used instead of ``checkpoint``.
         progress: show a progress bar on stderr.
+        scales: input scales (factors of ``image_size``) whose probabilities are averaged
+            (multi-scale pseudo labels); one pass at the input size by default.
 
     Returns the manifest table (also written to ``<out>/manifest.csv``). Rerunning
     with the same data, checkpoint and input size skips the images already done.
@@ -255,6 +279,8 @@ def predict_masks(
         raise SemlocInputError("predict_masks needs exactly one of checkpoint or model")
     if batch_size < 1:
         raise SemlocInputError(f"batch_size must be at least 1, got {batch_size}")
+    if not scales or not all(math.isfinite(s) and s > 0 for s in scales):
+        raise SemlocInputError(f"scales: expected positive factors, got {list(scales)}")
     if not isinstance(data, GeoImageTable):
         refuse_same_folder(out, Path(data))
         data = read_dataset(data)
@@ -265,6 +291,7 @@ def predict_masks(
         "data": table_id(data),
         "checkpoint": None if checkpoint is None else str(Path(checkpoint).resolve()),
         "image_size": None if image_size is None else list(image_size),
+        "scales": [float(s) for s in scales],
     }
     log = _ConfidenceLog(out / CONFIDENCE_FILE, restart=not prepare_output(out, ECHO, echo))
     try:
@@ -279,7 +306,7 @@ def predict_masks(
             items = ((i, Path(table.df.at[i, "path"])) for i in todo)
             for rows, sizes, inputs in _batches(items, image_size, batch_size):
                 assert model is not None  # loaded above whenever there is a row to do
-                probs = _probabilities(model, inputs)
+                probs = _probabilities(model, inputs, scales)
                 for j, (row, size) in enumerate(zip(rows, sizes, strict=True)):
                     probs_j = _at_size(probs[j : j + 1], size)[0]
                     labels, max_prob, stats = confidence_stats(probs_j)
@@ -306,7 +333,7 @@ def _wanted_rows(table: GeoImageTable, traversals: Iterable[str] | None) -> np.n
 
 
 def _at_size(probs: Tensor, size: tuple[int, int]) -> Tensor:
-    """(1, C, h, w) probabilities resized bilinearly to ``size`` (H, W), still summing to 1."""
+    """(B, C, h, w) probabilities resized bilinearly to ``size`` (H, W), still summing to 1."""
     if probs.shape[-2:] == size:
         return probs
     return F.interpolate(probs, size=size, mode="bilinear", align_corners=False)
