@@ -176,11 +176,13 @@ def test_resnet18_imagenet_offline_fails_fast(monkeypatch, tmp_path):
 
 
 def test_hub_download_errors_become_input_errors(monkeypatch):
+    import segmentation_models_pytorch as smp  # what build_deeplabv3plus imports on use
+
     def no_network(**kwargs):
         raise OSError("network unreachable")
 
     monkeypatch.setattr(seg, "_require_hub_weights", lambda name: None)
-    monkeypatch.setattr(seg.smp, "DeepLabV3Plus", no_network)
+    monkeypatch.setattr(smp, "DeepLabV3Plus", no_network)
     with pytest.raises(SemlocInputError, match="network unreachable.*smp-hub/resnet18"):
         build_deeplabv3plus("resnet18", "imagenet")
 
