@@ -325,3 +325,10 @@ def test_each_ablation_changes_only_what_it_names():
         "segmentation.query_traversals",
         "segmentation.retrain",
     }
+    # the demo's Hybrid-VL_FL with semi-hard negatives: its fusion section and nothing else
+    demo = load_config(PIPELINE_FOLDER / "synthtown.yaml")
+    semi_hard = load_config(ablations / "fusion_semi_hard.yaml")
+    assert {k for k in demo if demo[k] != semi_hard[k]} == {"fusion"}
+    overrides = semi_hard["fusion"]["overrides"]
+    assert overrides.pop("model") == {"init_args": {"negatives": "semi_hard"}}
+    assert overrides == demo["fusion"]["overrides"]

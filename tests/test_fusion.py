@@ -187,6 +187,14 @@ def test_compact_fusion_learns_to_ignore_the_nuisance(route):
     assert after > before + 0.2
 
 
+def test_the_negatives_option_is_checked():
+    assert FusionModule("compact", in_dim=512, negatives="semi_hard").hparams.negatives == (
+        "semi_hard"
+    )
+    with pytest.raises(SemlocInputError, match="negatives: one of hard, semi_hard"):
+        FusionModule("compact", in_dim=512, negatives="easy")
+
+
 def test_fit_through_the_cli_config(synthtown_tiny, stores, tmp_path):
     code = main(
         [

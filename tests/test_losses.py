@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from semloc.errors import SemlocInputError
-from semloc.training.losses import triplet_ranking_loss
+from semloc.training.losses import semi_hard_mask, triplet_ranking_loss
 
 # Two tuples in 2-D, margin m = 0.1, squared Euclidean distances (Eq. 3.4):
 # tuple 0: q=(0,0) p=(0.1,0): d2(q,p)=0.01
@@ -51,6 +51,20 @@ def test_gradient_pulls_the_positive_and_pushes_the_negatives():
     # tuple 0 has two violating negatives, so dL0/dq = 2*2(q-p) - 2(q-n1) - 2(q-n2);
     # at q = 0, x-component: (-0.4 + 0.4 + 0.6) = 0.6, halved by the mean over 2 tuples
     torch.testing.assert_close(query.grad[0], torch.tensor([0.3, 0.0]))
+
+
+def test_semi_hard_keeps_the_negatives_farther_than_the_positive():
+    # tuple 0: d2(q,p) = 0.01, negatives 0.04, 0.09, 1.0: all farther;
+    # tuple 1: d2(q,p) = 0.09, negatives 0.04 (closer), 0.25, 0.01 (closer)
+    mask = semi_hard_mask(QUERY, POSITIVE, NEGATIVES)
+    assert mask.tolist() == [[True, True, True], [False, True, False]]
+    # Eq. 3.4 on those: tuple 0 keeps 0.09, tuple 1 has no violating one left
+    assert float(triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, 0.1, mask)) == pytest.approx(
+        0.09 / 2
+    )
+    # a constant output (every distance 0) keeps no negative, so it is no lower a loss
+    same = torch.ones(2, 2)
+    assert not semi_hard_mask(same, same, same[:, None].expand(2, 3, 2)).any()
 
 
 def test_shape_and_reduction_errors():

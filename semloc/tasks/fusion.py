@@ -25,11 +25,13 @@ from semloc.data.descriptor_data import DescriptorDataset
 from semloc.errors import Check, SemlocInputError, check_fields, integer, optional
 from semloc.models.fusion import FusionNet
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
-from semloc.training.losses import triplet_ranking_loss
+from semloc.training.losses import semi_hard_mask, triplet_ranking_loss
 from semloc.training.mining import HardNegativeMiner, MinedTuple
 
 Variant = Literal["thesis", "compact"]
 VARIANTS = {"thesis": FusionNet.thesis, "compact": FusionNet.compact}
+Negatives = Literal["hard", "semi_hard"]
+NEGATIVES: tuple[Negatives, ...] = ("hard", "semi_hard")
 FUSION_RANGES: dict[str, Check] = {
     **OPTIMISER_RANGES,
     **TRIPLET_RANGES,
@@ -121,6 +123,9 @@ class FusionModule(RetrievalTask):
         tns_m: negatives are farther than this (25 m RobotCar, 70 m Malaga).
         positive_radius_m: a positive (the nearest database image) lies within this.
         n_negatives: hard negatives per tuple (10).
+        negatives: ``hard`` (the thesis: every mined negative in Eq. 3.4) or
+            ``semi_hard`` (only those the network places farther than the positive,
+            :func:`~semloc.training.losses.semi_hard_mask`, chosen anew at each step).
     """
 
     def __init__(
@@ -134,11 +139,16 @@ class FusionModule(RetrievalTask):
         tns_m: float = 25.0,
         positive_radius_m: float = 10.0,
         n_negatives: int = 10,
+        negatives: Negatives = "hard",
     ) -> None:
         super().__init__()
         check_fields(locals(), FUSION_RANGES, prefix="model.init_args.")
         if variant not in VARIANTS:
             raise SemlocInputError(f"variant {variant!r}: expected one of {', '.join(VARIANTS)}")
+        if negatives not in NEGATIVES:
+            raise SemlocInputError(
+                f"model.init_args.negatives: one of {', '.join(NEGATIVES)}, got {negatives!r}"
+            )
         self.save_hyperparameters()
         self.net: FusionNet | None = None if in_dim is None else VARIANTS[variant](in_dim)
         self.tuples: OfflineTuples | None = None
@@ -180,13 +190,11 @@ class FusionModule(RetrievalTask):
         b, n = len(picked), t.negatives.shape[1]
         rows = torch.cat([t.query[picked], t.positive[picked], t.negatives[picked].flatten()])
         desc = self.net(t.pool[rows].to(self.device))
-        loss = triplet_ranking_loss(
-            desc[:b],
-            desc[b : 2 * b],
-            desc[2 * b :].view(b, n, -1),
-            self.hparams.margin,
-            t.mask[picked].to(self.device),
-        )
+        query, positive, negatives = desc[:b], desc[b : 2 * b], desc[2 * b :].view(b, n, -1)
+        mask = t.mask[picked].to(self.device)
+        if self.hparams.negatives == "semi_hard":
+            mask = mask & semi_hard_mask(query, positive, negatives)
+        loss = triplet_ranking_loss(query, positive, negatives, self.hparams.margin, mask)
         self.log("train/loss", loss, prog_bar=True, batch_size=b)
         return loss
 

@@ -54,3 +54,16 @@ def triplet_ranking_loss(
         hinge = torch.where(negative_mask, hinge, torch.zeros_like(hinge))
     per_tuple = hinge.sum(1)
     return per_tuple.mean() if reduction == "mean" else per_tuple.sum()
+
+
+def semi_hard_mask(query: Tensor, positive: Tensor, negatives: Tensor) -> Tensor:
+    """``(B, N)``: True for each negative farther from its query than the positive,
+    ``d^2(q, n_j) > d^2(q, p)`` (no gradient). Training on these alone is FaceNet's
+    semi-hard selection (Schroff et al., 2015): the negatives already closer than the
+    positive are dropped, so that a network whose outputs are all the same, which makes
+    every hinge of Eq. 3.4 equal to the margin, is not a lower loss than where it
+    started."""
+    with torch.no_grad():
+        d2_positive = (query - positive).pow(2).sum(-1)
+        d2_negatives = (query[:, None] - negatives).pow(2).sum(-1)
+        return d2_negatives > d2_positive[:, None]
