@@ -64,8 +64,8 @@ SMP_ATROUS_RATES = (12, 24, 36)
 """smp's ASPP rates: what a network built without ``atrous_rates`` (every checkpoint and
 bundle made before the option) uses."""
 OUTPUT_STRIDES = (8, 16)
-Implementation = Literal["smp", "torch"]
-IMPLEMENTATIONS: tuple[Implementation, ...] = ("smp", "torch")
+Implementation = Literal["smp", "torch", "auto"]
+IMPLEMENTATIONS: tuple[Implementation, ...] = ("smp", "torch", "auto")
 TORCH_ONLY = ("mobilenet_v2",)  # encoders the plain-torch network has
 DeepLab = Any
 """smp's ``DeepLabV3Plus`` or :class:`DeepLabV3PlusMobileNetV2`: the same attributes
@@ -183,7 +183,8 @@ def build_deeplabv3plus(
     ``output_stride`` 8 or 16; ``atrous_rates`` three ASPP rates, ``"auto"`` (they follow
     the input size) or None (smp's 12/24/36). ``implementation`` ``"torch"`` builds the
     same network (names, tensors, logits) without importing smp, for encoder
-    ``mobilenet_v2`` only (:mod:`semloc.models.deeplabv3plus`; what zoo bundles load).
+    ``mobilenet_v2`` only (:mod:`semloc.models.deeplabv3plus`); ``"auto"`` that where the
+    encoder has it, else smp's (what zoo bundles load).
     Raises :class:`SemlocInputError` at once when weights are not available locally and
     the Hugging Face Hub is offline.
     """
@@ -200,11 +201,13 @@ def build_deeplabv3plus(
         implementation == "torch" and key not in TORCH_ONLY
     ):
         raise SemlocInputError(
-            f"implementation {implementation!r}: 'smp', or 'torch' with encoder "
+            f"implementation {implementation!r}: 'smp', 'auto', or 'torch' with encoder "
             f"{', '.join(TORCH_ONLY)}"
         )
     if output_stride not in OUTPUT_STRIDES:
         raise SemlocInputError(f"output_stride must be 8 or 16, got {output_stride!r}")
+    if implementation == "auto":
+        implementation = "torch" if key in TORCH_ONLY else "smp"
     hub = encoder_weights == "imagenet" and _FROM_HUB[key]
     if hub:
         _require_hub_weights(key)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from semloc.errors import (
     SemlocInputError,
     check_fields,
     integer,
+    list_of,
 )
 from semloc.retrieval.adaptive import HYBRID_RULES
 from semloc.retrieval.methods import SINGLE_METHODS
@@ -249,10 +249,9 @@ def _hybrid_pairs(pairs: Mapping) -> dict[str, dict]:
 
 
 def _check_self_training(seg: Mapping) -> None:
-    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, positive
-    label scales, and several rounds only for the class-balanced mode without the source
-    set (a round re-labels the target images; Retrained-2's source images have no new
-    labels)."""
+    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, and
+    several rounds only for the class-balanced mode without the source set (a round
+    re-labels the target images; Retrained-2's source images have no new labels)."""
     if seg["selection"] not in SELECTIONS:
         raise SemlocInputError(
             f"segmentation.selection: one of {', '.join(SELECTIONS)}, got {seg['selection']!r}"
@@ -263,14 +262,6 @@ def _check_self_training(seg: Mapping) -> None:
         )
     if seg["rounds"] < 1:
         raise SemlocInputError(f"segmentation.rounds: expected >= 1, got {seg['rounds']}")
-    scales = seg["label_scales"]
-    if not scales or not all(
-        isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and s > 0
-        for s in scales
-    ):
-        raise SemlocInputError(
-            f"segmentation.label_scales: expected a list of positive factors, got {scales!r}"
-        )
     if seg["rounds"] > 1 and (
         seg["selection"] != "class_balanced" or seg["horizon_adjusted_source"]
     ):
@@ -368,6 +359,7 @@ RANGES: dict[tuple[str, str], Check] = {
     ("data", "split_gap_m"): FINITE_NON_NEGATIVE,
     ("segmentation", "per_traversal"): integer(1),
     ("segmentation", "min_classes"): integer(1),
+    ("segmentation", "label_scales"): list_of(FINITE_POSITIVE),
     ("keypoint", "max_keypoints"): integer(1),
     ("keypoint", "ratio"): (lambda v: 0 < v <= 1, "a ratio in (0, 1]"),  # NaN fails too
 }

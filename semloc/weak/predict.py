@@ -28,7 +28,6 @@ the images that have all three files and a row.
 from __future__ import annotations
 
 import csv
-import math
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
@@ -45,7 +44,7 @@ from semloc.data.images import load_rgb
 from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, colorize
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
-from semloc.errors import SemlocInputError, require_file
+from semloc.errors import FINITE_POSITIVE, SemlocInputError, list_of, require_file
 from semloc.io import write_text_atomic
 from semloc.models.inference import batch_runner, inference_network
 from semloc.weak._common import (
@@ -68,6 +67,7 @@ ECHO = "predict.json"
 LABELS_DIR = "labels"
 MAXPROB_DIR = "maxprob"
 IMAGE_DIRS = (LABELS_DIR, "colour", MAXPROB_DIR)  # one PNG per image in each
+POSITIVE_FACTORS = list_of(FINITE_POSITIVE)  # the input scales of multi-scale labels
 
 
 def load_segmentation_model(checkpoint: str | Path) -> SegmentationFn:
@@ -279,7 +279,7 @@ def predict_masks(
         raise SemlocInputError("predict_masks needs exactly one of checkpoint or model")
     if batch_size < 1:
         raise SemlocInputError(f"batch_size must be at least 1, got {batch_size}")
-    if not scales or not all(math.isfinite(s) and s > 0 for s in scales):
+    if not POSITIVE_FACTORS[0](list(scales)):
         raise SemlocInputError(f"scales: expected positive factors, got {list(scales)}")
     if not isinstance(data, GeoImageTable):
         refuse_same_folder(out, Path(data))

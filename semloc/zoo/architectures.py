@@ -18,12 +18,7 @@ from torch import nn
 from semloc.errors import SemlocInputError
 from semloc.models.fusion import FusionNet
 from semloc.models.netvlad import PlaceRecognitionNet, build_place_recognition_net
-from semloc.models.segmentation import (
-    TORCH_ONLY,
-    Implementation,
-    SegmentationNet,
-    build_deeplabv3plus,
-)
+from semloc.models.segmentation import SegmentationNet, build_deeplabv3plus
 
 
 @dataclass(frozen=True)
@@ -66,9 +61,7 @@ def _segmentation_arguments(net: SegmentationNet) -> dict[str, Any]:
 def _build_segmentation(**arguments: Any) -> SegmentationNet:
     """The bundle's segmenter; in plain torch where it can be (the same logits, and a
     cold start without smp and torchvision: semloc.models.deeplabv3plus)."""
-    encoder = str(arguments.get("encoder", "")).strip().lower().replace("-", "_")
-    implementation: Implementation = "torch" if encoder in TORCH_ONLY else "smp"
-    return build_deeplabv3plus(encoder_weights=None, implementation=implementation, **arguments)
+    return build_deeplabv3plus(encoder_weights=None, implementation="auto", **arguments)
 
 
 def _fusion_arguments(net: FusionNet) -> dict[str, Any]:
