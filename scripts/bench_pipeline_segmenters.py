@@ -1,6 +1,7 @@
 """How good the segmenters of a finished pipeline run are: teacher and student (the
-``retrain`` stage, Retrained-1 or the class-balanced student) per condition, and with
-``--oracle`` the ceiling the student is measured against.
+``retrain`` stage, Retrained-1 or the class-balanced student; with several rounds each
+earlier round's student too, ``round_<r>``) per condition, and with ``--oracle`` the
+ceiling the student is measured against.
 
     python scripts/bench_pipeline_segmenters.py --run runs/pipeline/synthtown_default \
         [--per-condition 60] [--name synthtown_default_pipeline] [--oracle]
@@ -10,9 +11,11 @@ overrides, epochs and augmentation; from the teacher when the run's student star
 there) on the ground-truth labels of the train/val query images of every traversal,
 with the student's budget: as many steps per epoch as the student had (a random
 share of the batches each epoch, ``limit_train_batches``), so true target labels
-replace pseudo labels at the same cost. The fit resumes from its ``last.ckpt`` (a
-finished one trains no further). ``gap_closed`` is then (student - teacher) / (oracle -
-teacher) of the means.
+replace pseudo labels at the same cost; with ``segmentation.rounds`` > 1 it trains as
+many epochs and steps as the students together (each round starts from the last, and a
+later round's set can be larger: the oracle takes their mean share). The fit
+resumes from its ``last.ckpt`` (a finished one trains no further). ``gap_closed`` is
+then (student - teacher) / (oracle - teacher) of the means.
 
 mIoU per condition on the run's test-split query images (never pseudo-labelled: the
 class-balanced selection takes train/val images only, the thesis selection removes its
@@ -31,13 +34,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 from bench_segmentation import REPO, load, per_condition_miou
 from bench_self_training import oracle_table
 
 from semloc.data.table import GeoImageTable
 from semloc.io import write_json_atomic
 from semloc.pipeline.stages import table_overrides
-from semloc.pipeline.training import fit
+from semloc.pipeline.training import best_checkpoint, fit
 
 SIZE = (120, 160)
 
@@ -61,6 +65,24 @@ def train_rows(table: GeoImageTable) -> int:
     return int((table.column("split") == "train").sum())
 
 
+def student_epochs(section: dict) -> int:
+    """``trainer.max_epochs`` of a pipeline training section: its override, else its
+    config file's."""
+    epochs = section.get("overrides", {}).get("trainer", {}).get("max_epochs")
+    if epochs is None:
+        epochs = yaml.safe_load(Path(section["config"]).read_text())["trainer"]["max_epochs"]
+    return int(epochs)
+
+
+def student_sets(run: Path, seg: dict) -> list[Path]:
+    """The training set of each round's student: the pseudo_labels stage's, then each
+    later round's own (``retrain/round-<r>/``: ``retrain2`` with the source, else
+    ``selected``)."""
+    first = Path(stage_outputs(run, "pseudo_labels")["training"])
+    later = "retrain2" if seg["horizon_adjusted_source"] else "selected"
+    return [first] + [run / "retrain" / f"round-{r}" / later for r in range(1, seg["rounds"])]
+
+
 def train_oracle(run: Path) -> str:
     """The run's retrain section fitted on the target's ground-truth labels (see above)."""
     folder = run / "oracle"
@@ -68,12 +90,15 @@ def train_oracle(run: Path) -> str:
     seg = cfg["segmentation"]
     split = GeoImageTable.load(stage_outputs(run, "split")["table"])
     training = oracle_table(split, folder / "set", seed=cfg["data"]["seed"])
-    student = GeoImageTable.load(stage_outputs(run, "pseudo_labels")["training"])
-    share = train_rows(student) / train_rows(GeoImageTable.load(training))
+    rows = [train_rows(GeoImageTable.load(folder)) for folder in student_sets(run, seg)]
+    share = float(np.mean(rows)) / train_rows(GeoImageTable.load(training))
+    trainer: dict = {"limit_train_batches": min(1.0, share)}
+    if seg["rounds"] > 1:
+        trainer["max_epochs"] = seg["rounds"] * student_epochs(seg["retrain"])
     overrides: dict = {
         "data": table_overrides(str(training)),
         "seed_everything": cfg["data"]["seed"],
-        "trainer": {"limit_train_batches": min(1.0, share)},
+        "trainer": trainer,
     }
     if seg["init_from_teacher"]:
         teacher = stage_outputs(run, "teacher")["ckpt"]
@@ -90,10 +115,11 @@ def main() -> int:
     parser.add_argument("--oracle", action="store_true", help="train and score the oracle too")
     args = parser.parse_args()
     queries = test_queries(args.run)
-    models = {
-        "teacher": stage_outputs(args.run, "teacher")["ckpt"],
-        "student": stage_outputs(args.run, "retrain")["ckpt"],
-    }
+    seg = json.loads((args.run / "pipeline_config.json").read_text())["segmentation"]
+    models = {"teacher": stage_outputs(args.run, "teacher")["ckpt"]}
+    for r in range(seg["rounds"] - 1):  # the earlier rounds' students: round_0, ...
+        models[f"round_{r}"] = str(best_checkpoint(args.run / "retrain" / f"round-{r}"))
+    models["student"] = stage_outputs(args.run, "retrain")["ckpt"]
     if args.oracle:
         models["oracle"] = train_oracle(args.run)
     scores = {}

@@ -196,6 +196,11 @@ def test_pseudo_labels_come_from_the_daytime_traversals_and_queries_lose_only_th
             "segmentation.query_traversals: overcast-reference not among the query traversals",
         ),
         ({"query_traversals": ["fog"]}, {}, "data.query_traversals: fog not among"),
+        (
+            {},
+            {"selection": "class_balanced", "rounds": 2, "relabel_traversals": ["fog"]},
+            "segmentation.relabel_traversals: fog not among the query traversals",
+        ),
     ],
 )
 def test_traversals_that_are_no_queries_fail_in_the_split_stage(
@@ -205,6 +210,52 @@ def test_traversals_that_are_no_queries_fail_in_the_split_stage(
     cfg["data"].update(data)
     with pytest.raises(SemlocInputError, match="^" + needle):
         _run(cfg, tmp_path / "run", ["data", "split"], {})
+
+
+def test_a_second_round_relabels_its_traversals_with_the_first_student_and_the_source(
+    tmp_path, robotcar, fake_teacher, synthtown_tiny, monkeypatch
+):
+    """Two class-balanced rounds with the source (issue 10 §3): the teacher labels the
+    daytime traversals for round 0; round 0's student labels the night ones
+    (``relabel_traversals``), and round 1 trains from it on those pixels plus the
+    horizon-adjusted source. The fits are recorded, not run (their training is tested
+    in test_segmentation)."""
+    cfg = _config(
+        tmp_path,
+        robotcar,
+        selection="class_balanced",
+        rounds=2,
+        relabel_traversals=sorted(NIGHT),
+        init_from_teacher=True,
+        horizon_adjusted_source=True,
+        source_path=str(synthtown_tiny / "source-city"),
+    )
+    fits = []
+
+    def record(self, section, overrides, folder=None):
+        fits.append({"section": section, "overrides": overrides, "folder": folder})
+        return str(folder / "best.ckpt")
+
+    monkeypatch.setattr(Context, "fit", record)
+    out, teacher = tmp_path / "run", str(tmp_path / "teacher.ckpt")
+    outputs = _run(
+        cfg, out, ["data", "split", "pseudo_labels", "retrain"], {"teacher": {"ckpt": teacher}}
+    )
+    rounds = [out / "retrain" / f"round-{r}" for r in (0, 1)]
+    assert [fit["folder"] for fit in fits] == rounds
+    assert outputs["retrain"]["ckpt"] == str(rounds[1] / "best.ckpt")
+    starts = [fit["overrides"]["model"]["init_args"]["init_checkpoint"] for fit in fits]
+    assert starts == [teacher, str(rounds[0] / "best.ckpt")]
+    echo = json.loads((rounds[1] / "predicted" / "predict.json").read_text())
+    assert echo["checkpoint"] == str(rounds[0] / "best.ckpt")  # the student labels
+    sets = [GeoImageTable.load(fit["overrides"]["data"]["root"]) for fit in fits]
+    assert fits[0]["overrides"]["data"]["root"] == outputs["pseudo_labels"]["training"]
+    assert fits[1]["overrides"]["data"]["root"] == str(rounds[1] / "retrain2")
+    for training, traversals in zip(sets, (DAYTIME, NIGHT), strict=True):
+        origin = training.df["origin"]
+        assert set(training.df.loc[origin == "pseudo", "traversal"]) == traversals
+        assert (origin == "source").sum() == (sets[0].df["origin"] == "source").sum() > 0
+        assert not set(training.column("split")) - {"train", "val"}
 
 
 # --------------------------------------------------------- 2. a reused segmenter

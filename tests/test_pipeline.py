@@ -74,6 +74,15 @@ def test_validate_fills_defaults_and_resolves_fit_configs():
         (lambda r: r["data"].update(split_by="metres"), "data.split_by: one of length"),
         (lambda r: r["segmentation"].update(label_scales=[1, 0]), "label_scales: expected a"),
         (lambda r: r["segmentation"].update(label_scales=[]), "label_scales: expected a"),
+        (lambda r: r["segmentation"].update(rounds=0), "segmentation.rounds: expected >= 1"),
+        (
+            lambda r: r["segmentation"].update(relabel_traversals=["night"]),
+            "segmentation.relabel_traversals: only read with rounds > 1",
+        ),
+        (
+            lambda r: r["segmentation"].update(rounds=2, selection="thesis"),
+            "segmentation.rounds: several rounds need selection: class_balanced",
+        ),
         (
             lambda r: r.update(
                 hybrid={"pairs": {"h": {"inputs": ["ld_netvlad", "sd_netvlad"], "rule": "max"}}}

@@ -75,6 +75,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "selection": (str, "thesis"),
         "keep_fraction": ((int, float), 0.5),  # class_balanced: share of each class's pixels
         "rounds": (int, 1),  # class_balanced: the student re-labels and a new one trains
+        "relabel_traversals": (list, None),  # what rounds > 1 label (default: query_traversals)
         "init_from_teacher": (bool, False),  # a student starts from the model that labelled
         "label_scales": (list, [1.0]),  # input scales averaged when pseudo-labelling
         "image_size": (list, None),
@@ -249,9 +250,9 @@ def _hybrid_pairs(pairs: Mapping) -> dict[str, dict]:
 
 
 def _check_self_training(seg: Mapping) -> None:
-    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, and
-    several rounds only for the class-balanced mode without the source set (a round
-    re-labels the target images; Retrained-2's source images have no new labels)."""
+    """The selection settings: a known mode, a fraction in (0, 1], rounds >= 1, several
+    rounds only for the class-balanced mode (a round re-labels the target's pixels), and
+    ``relabel_traversals`` only where a later round reads it."""
     if seg["selection"] not in SELECTIONS:
         raise SemlocInputError(
             f"segmentation.selection: one of {', '.join(SELECTIONS)}, got {seg['selection']!r}"
@@ -262,12 +263,11 @@ def _check_self_training(seg: Mapping) -> None:
         )
     if seg["rounds"] < 1:
         raise SemlocInputError(f"segmentation.rounds: expected >= 1, got {seg['rounds']}")
-    if seg["rounds"] > 1 and (
-        seg["selection"] != "class_balanced" or seg["horizon_adjusted_source"]
-    ):
+    if seg["rounds"] > 1 and seg["selection"] != "class_balanced":
+        raise SemlocInputError("segmentation.rounds: several rounds need selection: class_balanced")
+    if seg["relabel_traversals"] is not None and seg["rounds"] == 1:
         raise SemlocInputError(
-            "segmentation.rounds: several rounds need selection: class_balanced and no "
-            "horizon_adjusted_source"
+            "segmentation.relabel_traversals: only read with rounds > 1 (got rounds: 1)"
         )
 
 

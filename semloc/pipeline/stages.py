@@ -96,6 +96,7 @@ def _split(ctx: Context) -> Outputs:
     table = read_dataset(source["root"], format=source["format"])
     _traversals("data.query_traversals", data["query_traversals"], table)
     _query_traversals(ctx, table)
+    _relabel_traversals(ctx, table)
     if data["resplit"] or table.needs_split:
         table = assign_geographic_splits(
             table, gap_m=data["split_gap_m"], variant=data["split_variant"], by=data["split_by"]
@@ -169,6 +170,18 @@ def _query_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
     return _traversals("segmentation.query_traversals", chosen, table)
 
 
+def _relabel_traversals(ctx: Context, table: GeoImageTable) -> list[str]:
+    """The traversals a later round's student pseudo-labels:
+    ``segmentation.relabel_traversals``, default the first round's. The first teacher is
+    trusted only where it was measured good (the daytime traversals); a student trained
+    with the ``conditions`` augmentation can label the others, which is what adapts the
+    next student to them."""
+    chosen = ctx.cfg["segmentation"]["relabel_traversals"]
+    if chosen is None:
+        return _query_traversals(ctx, table)
+    return _traversals("segmentation.relabel_traversals", chosen, table)
+
+
 def _localization_table(ctx: Context, table: GeoImageTable) -> str:
     """``table`` with the queries of ``data.query_traversals`` only (all when None), saved
     in this stage's ``localization/``: the table every later stage reads. Restricted after
@@ -214,7 +227,11 @@ def _pseudo_labels(ctx: Context) -> Outputs:
     adjusted = ctx.folder / "adjusted_source"
     adjust_dataset(_source_folder(ctx), target, adjusted, progress=ctx.progress)
     build_retrain2(selected, adjusted, ctx.folder / "retrain2", seed=ctx.seed)
-    return {"training": str(ctx.folder / "retrain2"), "localization": localization}
+    return {
+        "training": str(ctx.folder / "retrain2"),
+        "localization": localization,
+        "adjusted_source": str(adjusted),
+    }
 
 
 def _adjusted_localization(ctx: Context, localization: str, level: float) -> str:
@@ -277,32 +294,47 @@ def table_overrides(root: str, **extra: Any) -> dict[str, Any]:
 
 def _retrain(ctx: Context) -> Outputs:
     """Retrained-1/-2 (thesis Section 3.2); with ``rounds`` > 1, each new student
-    re-labels the target images and the next one trains on its pseudo labels."""
-    from semloc.weak import predict_masks
-
+    re-labels the target images (:func:`_relabel`) and the next one trains on its pseudo
+    labels."""
     seg = ctx.cfg["segmentation"]
     training, labeller = ctx.outputs["pseudo_labels"]["training"], ctx.outputs["teacher"]["ckpt"]
     for round_ in range(seg["rounds"]):
         folder = ctx.folder if seg["rounds"] == 1 else ctx.folder / f"round-{round_}"
         if round_ > 0:
-            table = GeoImageTable.load(ctx.outputs["split"]["table"])
-            traversals = _query_traversals(ctx, table)
-            predict_masks(
-                labeller,
-                table,
-                folder / "predicted",
-                traversals=traversals,
-                image_size=seg["image_size"],
-                progress=ctx.progress,
-                scales=seg["label_scales"],
-            )
-            _select(ctx, folder / "predicted", folder / "selected", traversals)
-            training = str(folder / "selected")
+            training = _relabel(ctx, labeller, folder)
         overrides: dict[str, Any] = {"data": table_overrides(training)}
         if seg["init_from_teacher"]:
             overrides["model"] = {"init_args": {"init_checkpoint": labeller}}
         labeller = ctx.fit(seg["retrain"], overrides, folder)
     return {"ckpt": labeller}
+
+
+def _relabel(ctx: Context, labeller: str, folder: Path) -> str:
+    """A later round's training set: ``labeller`` (the last student) predicts the
+    train/val images of ``segmentation.relabel_traversals`` into ``folder/predicted``,
+    its class-balanced confident pixels are kept (``folder/selected``), and with
+    ``horizon_adjusted_source`` the first round's adjusted source joins them
+    (``folder/retrain2``), as in the first round. Returns the set's folder."""
+    from semloc.weak import build_retrain2, predict_masks
+
+    seg = ctx.cfg["segmentation"]
+    table = GeoImageTable.load(ctx.outputs["split"]["table"])
+    traversals = _relabel_traversals(ctx, table)
+    predict_masks(
+        labeller,
+        table,
+        folder / "predicted",
+        traversals=traversals,
+        image_size=seg["image_size"],
+        progress=ctx.progress,
+        scales=seg["label_scales"],
+    )
+    _select(ctx, folder / "predicted", folder / "selected", traversals)
+    if not seg["horizon_adjusted_source"]:
+        return str(folder / "selected")
+    source = ctx.outputs["pseudo_labels"]["adjusted_source"]
+    build_retrain2(folder / "selected", source, folder / "retrain2", seed=ctx.seed)
+    return str(folder / "retrain2")
 
 
 def _all_rows(ctx: Context) -> Outputs:
@@ -413,6 +445,7 @@ SELF_TRAINING_FIELDS = (
     "selection",
     "keep_fraction",
     "rounds",
+    "relabel_traversals",
     "init_from_teacher",
     "image_size",
     "label_scales",
