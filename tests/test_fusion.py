@@ -16,7 +16,10 @@ from semloc.data.readers import read_dataset
 from semloc.descriptors.store import DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.models.fusion import FusionNet, flattened_size
+from semloc.models.weighted_fusion import WeightedFusionNet
 from semloc.tasks.fusion import FusionModule, mine_offline
+from semloc.zoo.export import export_network
+from semloc.zoo.model import load
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fusion" / "synthtown.yaml"
 SIGNAL, NOISE = 128, 128  # per method: place-dependent dims, then per-image nuisance dims
@@ -166,20 +169,27 @@ def _val_recall(trainer: L.Trainer, module: FusionModule, dm: GeoDataModule) -> 
     return float(trainer.callback_metrics["val/recall@1"])
 
 
+def _recall_before_and_after_fit(
+    module: FusionModule, dm: GeoDataModule, epochs: int
+) -> tuple[float, float]:
+    """Val recall@1 of ``module`` untrained, and after ``epochs`` of fit on ``dm``."""
+    trainer = L.Trainer(
+        max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+        enable_model_summary=False, num_sanity_val_steps=0, check_val_every_n_epoch=100,
+        callbacks=[RetrievalValidation(radius_m=5, grid_queries=0)], accelerator="cpu",
+    )  # fmt: skip
+    before = _val_recall(trainer, module, dm)
+    trainer.fit(module, datamodule=dm)
+    return before, _val_recall(trainer, module, dm)
+
+
 def test_compact_fusion_learns_to_ignore_the_nuisance(route):
     L.seed_everything(0)
     dm = _datamodule(*route)
     module = FusionModule("compact", in_dim=2 * (SIGNAL + NOISE), tns_m=10, positive_radius_m=5)
     dm.setup()
     module.net.set_input_mean(mine_offline(dm, 10, 5, 10).pool)  # as fit will: a fair baseline
-    trainer = L.Trainer(
-        max_epochs=15, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-        enable_model_summary=False, num_sanity_val_steps=0, check_val_every_n_epoch=100,
-        callbacks=[RetrievalValidation(radius_m=5, grid_queries=0)], accelerator="cpu",
-    )  # fmt: skip
-    before = _val_recall(trainer, module, dm)
-    trainer.fit(module, datamodule=dm)
-    after = _val_recall(trainer, module, dm)
+    before, after = _recall_before_and_after_fit(module, dm, epochs=15)
     print(f"val recall@1 untrained {before:.3f} -> trained {after:.3f}")
     assert int(module.tuples.usable.sum()) > 0
     # measured 0.149 -> 0.644 on the CI machine, 0.149 -> 0.392 on another CPU (same code:
@@ -193,6 +203,8 @@ def test_the_negatives_option_is_checked():
     )
     with pytest.raises(SemlocInputError, match="negatives: one of hard, semi_hard"):
         FusionModule("compact", in_dim=512, negatives="easy")
+    with pytest.raises(SemlocInputError, match="optimizer: expected one of 'sgd', 'adamw'"):
+        FusionModule("weighted", in_dim=512, optimizer="adam")
 
 
 def test_fit_through_the_cli_config(synthtown_tiny, stores, tmp_path):
@@ -211,3 +223,39 @@ def test_fit_through_the_cli_config(synthtown_tiny, stores, tmp_path):
     ckpt = next((tmp_path / "synthtown").rglob("last.ckpt"))
     restored = FusionModule.load_from_checkpoint(ckpt)
     assert restored.net.in_dim == 2 * (SIGNAL + NOISE)
+
+
+def test_weighted_fusion_starts_at_the_equal_weight_fusion_of_squared_distances():
+    torch.manual_seed(0)
+    sd, ld = (torch.nn.functional.normalize(torch.randn(2, d), dim=1) for d in (8, 12))
+    net = WeightedFusionNet(20)
+    fused = net(torch.cat([sd, ld], dim=1))
+    by_hand = ((sd[0] - sd[1]).square().sum() + (ld[0] - ld[1]).square().sum()) / 2
+    assert (fused[0] - fused[1]).square().sum().item() == pytest.approx(by_hand.item(), rel=1e-5)
+    with pytest.raises(SemlocInputError, match=r"expected \(B, 20\)"):
+        net(torch.zeros(2, 19))
+
+
+def test_weighted_fusion_learns_to_turn_the_nuisance_down(route):
+    L.seed_everything(0)
+    dm = _datamodule(*route)
+    module = FusionModule("weighted", in_dim=2 * (SIGNAL + NOISE), tns_m=10, positive_radius_m=5,
+                          optimizer="adamw", lr=0.03)  # fmt: skip
+    dm.setup()
+    before, after = _recall_before_and_after_fit(module, dm, epochs=5)
+    scale = module.net.log_scale.detach().view(2, SIGNAL + NOISE)
+    signal, nuisance = scale[:, :SIGNAL].mean(1), scale[:, SIGNAL:].mean(1)
+    print(f"val recall@1 {before:.3f} -> {after:.3f}; mean s {signal} (signal), {nuisance}")
+    assert after > before + 0.1
+    assert (nuisance < signal - 0.1).all()  # in both parts
+
+
+def test_a_weighted_fusion_bundle_describes_as_the_trained_net(tmp_path):
+    torch.manual_seed(0)
+    net = WeightedFusionNet(24).eval()
+    with torch.no_grad():
+        net.log_scale.normal_(0, 0.1)
+    model = load(export_network(net, tmp_path / "weighted", modality="descriptors"))
+    inputs = torch.randn(5, 24)
+    assert model.descriptor_dim == 24
+    torch.testing.assert_close(model.describe(inputs), net(inputs))

@@ -30,8 +30,8 @@ netvlad:
   sd:
     config: ../netvlad/synthtown_seg.yaml
     overrides: {trainer: {max_epochs: 2, limit_train_batches: 40}}
-fusion:
-  config: ../fusion/synthtown.yaml
+fusion:                     # Hybrid-VL_FL: semloc's weighted fusion (the thesis's FusionNet
+  config: ../fusion/synthtown_weighted.yaml   # is ../fusion/synthtown.yaml; docs/pipeline.md)
   overrides: {trainer: {max_epochs: 4}}
 keypoint:
   method: sift

@@ -11,5 +11,7 @@ segmentation:
 netvlad:
   ld: {overrides: {trainer: {max_epochs: 3, limit_train_batches: 100}}}
   sd: {overrides: {trainer: {max_epochs: 3, limit_train_batches: 100}}}
-fusion:
+fusion:   # the compact FusionNet of Fig. 3.16, as the committed report measured it; the
+  # demo's weighted fusion on `default`: ablations/fusion_weighted_default.yaml
+  config: ../fusion/synthtown.yaml
   overrides: {trainer: {max_epochs: 10}}

@@ -85,7 +85,8 @@ class NetVLAD(nn.Module):
         super().__init__()
         self.num_clusters, self.dim = num_clusters, dim
         self.fixed_alpha, self.normalize_input = alpha, normalize_input
-        self.centroids = nn.Parameter(torch.rand(num_clusters, dim))
+        # uniform [0, 1), as torch.rand draws it, through an initialiser (a bundle skips it)
+        self.centroids = nn.Parameter(nn.init.uniform_(torch.empty(num_clusters, dim)))
         self.assignment = nn.Conv2d(dim, num_clusters, kernel_size=1, bias=True)
         self.register_buffer("alpha", torch.tensor(math.nan if alpha is None else float(alpha)))
         self.register_buffer("initialised", torch.tensor(False))

@@ -15,6 +15,7 @@ the test split measures generalisation.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import torch
@@ -22,20 +23,28 @@ from torch import Tensor
 
 from semloc.data.datamodule import GeoDataModule, attached_datamodule
 from semloc.data.descriptor_data import DescriptorDataset
-from semloc.errors import Check, SemlocInputError, check_fields, integer, optional
+from semloc.errors import Check, SemlocInputError, check_fields, integer, one_of, optional
 from semloc.models.fusion import FusionNet
+from semloc.models.weighted_fusion import WeightedFusionNet
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
 from semloc.training.losses import semi_hard_mask, triplet_ranking_loss
 from semloc.training.mining import HardNegativeMiner, MinedTuple
 
-Variant = Literal["thesis", "compact"]
-VARIANTS = {"thesis": FusionNet.thesis, "compact": FusionNet.compact}
+Variant = Literal["thesis", "compact", "weighted"]
+FusionNetwork = FusionNet | WeightedFusionNet
+VARIANTS: dict[str, Callable[[int], FusionNetwork]] = {
+    "thesis": FusionNet.thesis,
+    "compact": FusionNet.compact,
+    "weighted": WeightedFusionNet,
+}
 Negatives = Literal["hard", "semi_hard"]
 NEGATIVES: tuple[Negatives, ...] = ("hard", "semi_hard")
+Optimiser = Literal["sgd", "adamw"]
 FUSION_RANGES: dict[str, Check] = {
     **OPTIMISER_RANGES,
     **TRIPLET_RANGES,
     "in_dim": optional(integer(1)),
+    "optimizer": one_of("sgd", "adamw"),
 }
 """Checked when the module is built: one line naming the field."""
 
@@ -115,11 +124,19 @@ class FusionModule(RetrievalTask):
     """Hybrid-VL_FL: FusionNet trained with Eq. 3.4 on offline-mined tuples.
 
     Args:
-        variant: ``thesis`` (Fig. 3.16) or ``compact`` (same structure, CPU-sized).
+        variant: ``thesis`` (Fig. 3.16), ``compact`` (same structure, CPU-sized) or
+            ``weighted`` (:class:`~semloc.models.weighted_fusion.WeightedFusionNet`: a
+            learnt weight per dimension of [SD ‖ LD], starting at their equal-weight
+            concatenation; semloc's, beyond the thesis).
         in_dim: length of [SD ‖ LD]; inferred from the data at set-up when None.
         margin: m of Eq. 3.4 (0.1 as for NetVLAD; the Section 3.5.2 list gives 0.2).
         lr, momentum, weight_decay: SGD (Section 3.5.2 list: 0.01, 0.99, 0.9; the
             defaults suit the compact net, which collapses to a constant output at lr 0.01).
+        optimizer: ``sgd`` (the thesis's) or ``adamw`` (``momentum`` unused). AdamW
+            steps each weight by about ``lr`` whatever its gradient's scale, which the
+            weighted variant needs: one weight per input dimension, whose gradients
+            shrink with the input's length and vary with the descriptors (SGD at one
+            rate diverged on 40,960-d SynthTown inputs and crawled on 512-d ones).
         tns_m: negatives are farther than this (25 m RobotCar, 70 m Malaga).
         positive_radius_m: a positive (the nearest database image) lies within this.
         n_negatives: hard negatives per tuple (10).
@@ -140,6 +157,7 @@ class FusionModule(RetrievalTask):
         positive_radius_m: float = 10.0,
         n_negatives: int = 10,
         negatives: Negatives = "hard",
+        optimizer: Optimiser = "sgd",
     ) -> None:
         super().__init__()
         check_fields(locals(), FUSION_RANGES, prefix="model.init_args.")
@@ -150,7 +168,7 @@ class FusionModule(RetrievalTask):
                 f"model.init_args.negatives: one of {', '.join(NEGATIVES)}, got {negatives!r}"
             )
         self.save_hyperparameters()
-        self.net: FusionNet | None = None if in_dim is None else VARIANTS[variant](in_dim)
+        self.net: FusionNetwork | None = None if in_dim is None else VARIANTS[variant](in_dim)
         self.tuples: OfflineTuples | None = None
 
     # ---------------------------------------------------------------- set-up
@@ -169,7 +187,8 @@ class FusionModule(RetrievalTask):
         if stage == "fit":
             hp = self.hparams
             self.tuples = mine_offline(dm, hp.tns_m, hp.positive_radius_m, hp.n_negatives)
-            self.net.set_input_mean(self.tuples.pool)
+            if isinstance(self.net, FusionNet):  # 'zerocenter' (Fig. 3.16); weighted: none
+                self.net.set_input_mean(self.tuples.pool)
 
     def on_fit_start(self) -> None:
         assert self.tuples is not None, "setup('fit') mines the tuples"
@@ -200,6 +219,8 @@ class FusionModule(RetrievalTask):
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         hp = self.hparams
+        if hp.optimizer == "adamw":
+            return torch.optim.AdamW(self.parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
         return torch.optim.SGD(
             self.parameters(), lr=hp.lr, momentum=hp.momentum, weight_decay=hp.weight_decay
         )

@@ -8,17 +8,20 @@ taken from a file, so loading a bundle cannot run code that came with it.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
+import torch
 from torch import nn
 
 from semloc.errors import SemlocInputError
 from semloc.models.fusion import FusionNet
 from semloc.models.netvlad import PlaceRecognitionNet, build_place_recognition_net
 from semloc.models.segmentation import SegmentationNet, build_deeplabv3plus
+from semloc.models.weighted_fusion import WeightedFusionNet
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,13 @@ ARCHITECTURES: dict[str, Architecture] = {
             _segmentation_arguments,
         ),
         Architecture("FusionNet", "fusion", FusionNet, _build_fusion, _fusion_arguments),
+        Architecture(
+            "WeightedFusionNet",
+            "fusion",
+            WeightedFusionNet,
+            WeightedFusionNet,
+            lambda net: {"in_dim": net.in_dim},
+        ),
     )
 }
 
@@ -115,8 +125,35 @@ def architecture_of(net: nn.Module) -> Architecture:
     )
 
 
+@contextmanager
+def _initialisers_skipped() -> Iterator[None]:
+    """Within: the in-place initialisers of ``torch.nn.init`` return their tensor as it is.
+
+    A bundle's network is built only to receive the bundle's weights (``load_weights``
+    loads every parameter and buffer, strictly), so its random initialisation is work
+    thrown away: about 80 % of building a MobileNetV2 + NetVLAD on this CPU, ~0.14 s of
+    the three networks of a ``semloc localize`` cold start. Constants that modules
+    compute (input normalisation, non-persistent buffers) are not initialisers and are
+    kept.
+    """
+    names = [n for n in dir(nn.init) if n.endswith("_") and not n.startswith("_")]
+    saved = {name: getattr(nn.init, name) for name in names}
+    for name in names:
+        setattr(nn.init, name, _keep)
+    try:
+        yield
+    finally:
+        for name, initialiser in saved.items():
+            setattr(nn.init, name, initialiser)
+
+
+def _keep(tensor: torch.Tensor, *args: Any, **kwargs: Any) -> torch.Tensor:
+    return tensor
+
+
 def build_network(name: str, arguments: dict[str, Any], where: Path) -> nn.Module:
-    """Rebuild allow-listed network ``name`` from ``arguments`` (both read from ``where``)."""
+    """Rebuild allow-listed network ``name`` from ``arguments`` (both read from ``where``),
+    uninitialised: its weights are the bundle's, loaded next (``load_weights``)."""
     if name not in ARCHITECTURES:
         raise SemlocInputError(
             f"{where}: class {name!r} is not a zoo network (allowed: {', '.join(ARCHITECTURES)}); "
@@ -125,7 +162,8 @@ def build_network(name: str, arguments: dict[str, Any], where: Path) -> nn.Modul
     if not isinstance(arguments, dict):
         raise SemlocInputError(f"{where}: 'architecture' must be a mapping of arguments")
     try:
-        return ARCHITECTURES[name].build(**arguments)
+        with _initialisers_skipped():
+            return ARCHITECTURES[name].build(**arguments)
     except TypeError as exc:
         raise SemlocInputError(f"{where}: bad architecture arguments for {name} ({exc})") from None
     except SemlocInputError as exc:

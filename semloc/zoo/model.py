@@ -87,6 +87,7 @@ ARCHITECTURE_CHECKS: dict[str, dict[str, Check]] = {
         "fc_hidden": integer(1, MAX_DIM),
         "out_dim": integer(1, MAX_DIM),
     },
+    "WeightedFusionNet": {"in_dim": integer(1, MAX_DIM)},
 }
 """The arguments of each allow-listed network, as :mod:`semloc.zoo.architectures` reads
 them back from a built one (``architecture.<argument>`` in ``model.yaml``)."""
