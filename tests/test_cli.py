@@ -160,6 +160,7 @@ def test_localize_imports_no_training_or_plotting_library():
     unused = (
         *("albumentations", "lightning", "torchmetrics", "matplotlib", "scipy", "tensorboard"),
         *("segmentation_models_pytorch", "torchvision", "torch._dynamo"),  # 3 s of imports
+        "pandas",  # the map's paths and positions are read with csv (semloc.zoo.map_rows)
     )
     image = REPO / "zoo" / "samples" / "night-000112.png"
     run = (

@@ -19,12 +19,14 @@ from PIL import Image
 from semloc.cli import main
 from semloc.errors import SemlocInputError
 from semloc.geo import haversine
+from semloc.zoo.architectures import build_network
 from semloc.zoo.bundle import bundle_digest, read_yaml, write_checksums
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, fetch, find_card, home_dir, list_cards
 from semloc.zoo.evaluate import evaluate_model
 from semloc.zoo.export import export_checkpoint, export_network
 from semloc.zoo.localizer import Localizer, export_localizer
-from semloc.zoo.model import load
+from semloc.zoo.map_rows import MapRows
+from semloc.zoo.model import input_shape, load
 from semloc.zoo.onnx_export import onnx_available
 
 TINY = "netvlad-ld-synthtown-tiny"
@@ -195,6 +197,51 @@ def test_a_bundle_cannot_name_code_outside_the_allow_list(tmp_path):
     write_checksums(bundle)  # even with matching checksums
     with pytest.raises(SemlocInputError, match="'os.system' is not a zoo network"):
         load(bundle)
+
+
+def test_a_bundle_network_is_built_without_random_initialisation():
+    """Its weights come from the bundle: building draws no random numbers (the
+    initialisers are skipped), the initialisers are back afterwards, even after an
+    error, and the loaded model still describes like the card says."""
+    folder = find_card(TINY).bundle_folder()
+    spec = read_yaml(folder / "model.yaml", "model description")
+    initialisers = {name: getattr(torch.nn.init, name) for name in dir(torch.nn.init)}
+    torch.manual_seed(0)
+    build_network(spec["class"], spec["architecture"], folder / "model.yaml")
+    after_build = torch.rand(4)
+    torch.manual_seed(0)
+    assert torch.equal(after_build, torch.rand(4))
+    with pytest.raises(SemlocInputError, match="bad architecture arguments"):
+        build_network(spec["class"], {**spec["architecture"], "nonsense": 1}, folder)
+    assert {name: getattr(torch.nn.init, name) for name in dir(torch.nn.init)} == initialisers
+    torch.manual_seed(0)
+    torch.nn.Conv2d(3, 8, 3)  # an ordinary module still draws its initial weights
+    assert not torch.equal(after_build, torch.rand(4))
+    model = load(folder)
+    assert model.describe(torch.zeros(1, *input_shape(model.spec))).isfinite().all()
+
+
+def test_the_map_rows_are_the_map_tables_and_a_broken_manifest_is_named(tmp_path):
+    localizer = Localizer.load("localizer-synthtown-small")
+    rows, manifest = localizer.map_rows, localizer.map_rows.manifest
+    assert rows._table is None  # no table (no pandas) until something asks for it
+    table = localizer.table
+    assert rows.paths == table.paths() and len(rows) == len(table) == 408
+    np.testing.assert_array_equal(np.stack([rows.lat, rows.lon], axis=1), table.latlon())
+    lines = manifest.read_text().splitlines()
+    header = lines[0].split(",")
+    broken = tmp_path / "manifest.csv"
+    broken.write_text("\n".join([",".join(c for c in header if c != "lon"), *lines[1:3]]))
+    with pytest.raises(SemlocInputError, match=rf"^{broken}: missing column\(s\) lon$"):
+        MapRows.read(broken)
+    cells = lines[2].split(",")
+    cells[header.index("lat")] = "north"
+    broken.write_text("\n".join([lines[0], lines[1], ",".join(cells)]))
+    with pytest.raises(SemlocInputError, match="field 'lat' is not a number in row 1 .'north'."):
+        MapRows.read(broken)
+    broken.write_text(lines[0] + "\n")
+    with pytest.raises(SemlocInputError, match="no images"):
+        MapRows.read(broken)
 
 
 def test_a_model_of_another_descriptor_dim_is_refused_by_the_index(tmp_path):

@@ -21,10 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.retrieval.hybrid import (
     DEFAULT_GRID,
@@ -35,6 +35,9 @@ from semloc.retrieval.hybrid import (
 )
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, is_positive_matrix, positives_from_table
 from semloc.retrieval.search import SearchResult
+
+if TYPE_CHECKING:
+    from semloc.data.table import GeoImageTable
 
 FEATURES = (
     "ld_top1",

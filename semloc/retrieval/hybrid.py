@@ -20,15 +20,18 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.io import write_with_atomic
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import SearchResult
+
+if TYPE_CHECKING:
+    from semloc.data.table import GeoImageTable
 
 DEFAULT_GRID = np.round(np.arange(0.0, 1.0001, 0.1), 2)
 RECALL_NS = (1, 5, 10)

@@ -17,13 +17,16 @@ entries (faiss's "no result") never count as a hit. The same Recall@N as a torch
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import haversine, radius_neighbours
+
+if TYPE_CHECKING:
+    from semloc.data.table import GeoImageTable
 
 DEFAULT_RADIUS_M = 25.0
 DEFAULT_DS = range(5, 155, 5)

@@ -39,7 +39,7 @@ import shutil
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from PIL import Image
@@ -47,7 +47,6 @@ from torch import Tensor
 
 from semloc import __version__
 from semloc.data.images import load_rgb
-from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import (
     IMAGE_SIDES,
@@ -70,9 +69,13 @@ from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import SearchResult
 from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bundle
 from semloc.zoo.cards import resolve_bundle
+from semloc.zoo.map_rows import MapRows
 from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
 from semloc.zoo.preprocess import ImageInput, image_arrays, image_chunks
 from semloc.zoo.semantic import BATCH_SIZE, describe_semantic_batch
+
+if TYPE_CHECKING:  # at run time only where a whole table is used: pandas costs a cold start
+    from semloc.data.table import GeoImageTable
 
 LOCALIZER_FORMAT = "semloc-zoo-localizer/1"
 LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
@@ -209,11 +212,11 @@ class Localizer:
         spec: dict[str, Any],
         models: dict[str, ZooModel],
         indexes: dict[str, DescriptorIndex],
-        table: GeoImageTable,
+        map_rows: MapRows,
         reference: dict[str, SearchResult] | None,
     ) -> None:
         self.folder, self.spec = folder, spec
-        self.models, self.indexes, self.table = models, indexes, table
+        self.models, self.indexes, self.map_rows = models, indexes, map_rows
         self.reference = reference
         self.k = int(spec["fusion"]["k"])
         self.adaptive = _adaptive_rule(spec["fusion"], str(folder / LOCALIZER_FILE))
@@ -249,15 +252,20 @@ class Localizer:
             indexes[method] = DescriptorIndex.load(index_dir)
             model = models["fusion" if method == "fused" else method]
             _check_index(indexes[method], model, index_dir)
-        table = GeoImageTable.load(_inside(folder, spec["map"]["table"], where), check_files=False)
-        check_fields(spec, {"fusion.k": integer(1, len(table))}, where)
+        rows = MapRows.read(_inside(folder, spec["map"]["table"], where))
+        check_fields(spec, {"fusion.k": integer(1, len(rows))}, where)
         for method, index in indexes.items():
-            if index.meta["paths"] != table.paths():
+            if index.meta["paths"] != rows.paths:
                 raise SemlocInputError(f"{where}: the {method} index rows are not the map's rows")
         reference = None
         if spec["fusion"]["method"] == "decision":
             reference = _read_reference(_inside(folder, spec["fusion"]["reference"], where))
-        return cls(folder, spec, models, indexes, table, reference)
+        return cls(folder, spec, models, indexes, rows, reference)
+
+    @property
+    def table(self) -> GeoImageTable:
+        """The map's whole :class:`~semloc.data.table.GeoImageTable` (read on first use)."""
+        return self.map_rows.table()
 
     # ---------------------------------------------------------------- inference
     def describe(
@@ -299,15 +307,9 @@ class Localizer:
         return SearchResult(np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows]))
 
     def _matches(self, result: SearchResult, row: int, k: int) -> list[Match]:
-        df = self.table.df
+        rows = self.map_rows
         return [
-            Match(
-                int(j),
-                str(df.at[j, "path"]),
-                float(df.at[j, "lat"]),
-                float(df.at[j, "lon"]),
-                float(d),
-            )
+            Match(int(j), rows.paths[j], float(rows.lat[j]), float(rows.lon[j]), float(d))
             for j, d in zip(result.indices[row, :k], result.distances[row, :k], strict=True)
         ]
 
@@ -496,7 +498,7 @@ def bundle_localizer(
     """A :class:`Localizer` over the bundle being written in ``tmp`` (its indexes loaded
     back), without a reference population yet."""
     indexes = {m: DescriptorIndex.load(tmp / rel) for m, rel in spec["map"]["indexes"].items()}
-    return Localizer(tmp, spec, models, indexes, database, None)
+    return Localizer(tmp, spec, models, indexes, MapRows.of(database), None)
 
 
 def _test_metrics(

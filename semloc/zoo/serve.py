@@ -200,7 +200,7 @@ async def _healthz(request: web.Request) -> web.Response:
     """``GET /healthz``: the bundle is loaded (answered by the event loop, never queued)."""
     localizer = request.app[LOCALIZER]
     return web.json_response(
-        {"status": "ok", "bundle": localizer.spec["name"], "images_in_map": len(localizer.table)}
+        {"status": "ok", "bundle": localizer.spec["name"], "images_in_map": len(localizer.map_rows)}
     )
 
 
@@ -262,7 +262,7 @@ def serve(bundle: str | os.PathLike, host: str, port: int, max_mb: float) -> Non
         localizer = worker.submit(Localizer.load, bundle).result()
         app = make_app(localizer, max_mb, worker)
         ready = (
-            f"semloc serve: {localizer.spec['name']} ({len(localizer.table)} map images) on "
+            f"semloc serve: {localizer.spec['name']} ({len(localizer.map_rows)} map images) on "
             f"{_url(sock)} ({ENDPOINTS}; SIGTERM or Ctrl+C stops)"
         )
         web.run_app(app, sock=sock, print=lambda _banner: print(ready, flush=True), access_log=None)
