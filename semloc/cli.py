@@ -416,7 +416,7 @@ def _cmd_pipeline(args: argparse.Namespace) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``semloc`` subcommand."""
-    from semloc.data.synthtown import PRESETS
+    from semloc.data.synthtown import PRESET_NAMES
     from semloc.descriptors.baselines import BASELINES
 
     parser = _Parser(
@@ -429,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     data = sub.add_parser("data", help="generate and inspect datasets")
     dsub = data.add_subparsers(dest="data_command", required=True, parser_class=_Parser)
     p = dsub.add_parser("synthtown", help="generate the SynthTown procedural dataset")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--preset", choices=PRESET_NAMES, default="small")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--size", type=_size, default=None, help="image size WxH (default: preset)")

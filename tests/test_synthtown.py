@@ -10,12 +10,13 @@ import pytest
 from PIL import Image
 
 from semloc.data import palette as P
-from semloc.data.synthtown import CAMVID_PALETTE, generate, save_contact_sheets
+from semloc.data.synthtown import CAMVID_PALETTE, PRESET_NAMES, generate, save_contact_sheets
 from semloc.data.synthtown.conditions import CONDITIONS
 from semloc.data.synthtown.frames import SceneCache, plan_traversal
 from semloc.data.synthtown.layout import Streets
 from semloc.data.synthtown.objects import KIND_CLASS, Kind, ObjectBuilder
 from semloc.data.synthtown.presets import (
+    PRESETS,
     QUERY_CONDITIONS,
     REFERENCE,
     SOURCE_CITY,
@@ -225,6 +226,10 @@ def test_contact_sheets(tiny, tmp_path: Path) -> None:
 def test_unknown_preset_names_the_valid_ones(tmp_path: Path) -> None:
     with pytest.raises(SemlocInputError, match="tiny, small, default"):
         generate("huge", tmp_path / "x")
+
+
+def test_the_command_lines_preset_names_are_the_presets() -> None:
+    assert sorted(PRESET_NAMES) == sorted(PRESETS)
 
 
 def test_refuses_a_foreign_non_empty_folder(tmp_path: Path) -> None:
