@@ -88,7 +88,9 @@ class GeoImageTable:
         for col in ("path", "traversal", "role", "split", "condition", "label_path", "timestamp"):
             if col not in df:
                 df[col] = ""
-            df[col] = df[col].fillna("").astype(str)
+            # as objects first: an all-empty column reads as float NaN, and pandas will
+            # refuse to fill a float column with a string
+            df[col] = df[col].astype(object).fillna("").astype(str)
         df.loc[df["condition"] == "", "condition"] = df["traversal"]
         ordered = list(REQUIRED_COLUMNS) + list(OPTIONAL_COLUMNS)
         extra = [c for c in df.columns if c not in ordered]
