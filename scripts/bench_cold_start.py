@@ -99,6 +99,11 @@ def main() -> int:
         "ratio_baseline_over_current": {
             c: round(medians["baseline"][c] / medians["current"][c], 3) for c in COMMANDS
         },
+        # what semloc adds to the torch import every command pays: the part of the 3 s
+        # this code controls, steadier than either median when the machine's speed drifts
+        "localize_over_import_torch_s": {
+            t: round(medians[t]["localize"] - medians[t]["import_torch"], 3) for t in trees
+        },
         "unneeded_imports_of_localize": modules,
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform()},
     }
@@ -106,6 +111,9 @@ def main() -> int:
     for command in COMMANDS:
         base_s, cur_s = medians["baseline"][command], medians["current"][command]
         print(f"{command}: baseline {base_s:.2f} s, current {cur_s:.2f} s")
+    over = payload["localize_over_import_torch_s"]
+    base_s, cur_s = over["baseline"], over["current"]
+    print(f"localize - import torch: baseline {base_s:.2f} s, current {cur_s:.2f} s")
     print(f"-> {args.out}")
     return 0
 
