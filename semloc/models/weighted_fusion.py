@@ -3,7 +3,7 @@
 The thesis's Hybrid-VL_FL network (Fig. 3.16, :mod:`semloc.models.fusion`) maps [SD ‖ LD]
 through randomly initialised convolutions and fully connected layers; the thesis found it
 below its decision-level fusion (Section 4.5), and so does semloc on every benchmark it
-has (docs/training.md). It has to learn from a few thousand tuples what the two inputs
+has (docs/pipeline.md). It has to learn from a few thousand tuples what the two inputs
 already give for free.
 
 This network keeps the inputs' geometry and learns only how much each dimension

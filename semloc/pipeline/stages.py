@@ -227,11 +227,7 @@ def _pseudo_labels(ctx: Context) -> Outputs:
     adjusted = ctx.folder / "adjusted_source"
     adjust_dataset(_source_folder(ctx), target, adjusted, progress=ctx.progress)
     build_retrain2(selected, adjusted, ctx.folder / "retrain2", seed=ctx.seed)
-    return {
-        "training": str(ctx.folder / "retrain2"),
-        "localization": localization,
-        "adjusted_source": str(adjusted),
-    }
+    return {"training": str(ctx.folder / "retrain2"), "localization": localization}
 
 
 def _adjusted_localization(ctx: Context, localization: str, level: float) -> str:
@@ -313,7 +309,8 @@ def _relabel(ctx: Context, labeller: str, folder: Path) -> str:
     """A later round's training set: ``labeller`` (the last student) predicts the
     train/val images of ``segmentation.relabel_traversals`` into ``folder/predicted``,
     its class-balanced confident pixels are kept (``folder/selected``), and with
-    ``horizon_adjusted_source`` the first round's adjusted source joins them
+    ``horizon_adjusted_source`` the first round's adjusted source (the pseudo_labels
+    stage's ``adjusted_source/``, beside its training set) joins them
     (``folder/retrain2``), as in the first round. Returns the set's folder."""
     from semloc.weak import build_retrain2, predict_masks
 
@@ -332,7 +329,7 @@ def _relabel(ctx: Context, labeller: str, folder: Path) -> str:
     _select(ctx, folder / "predicted", folder / "selected", traversals)
     if not seg["horizon_adjusted_source"]:
         return str(folder / "selected")
-    source = ctx.outputs["pseudo_labels"]["adjusted_source"]
+    source = Path(ctx.outputs["pseudo_labels"]["training"]).parent / "adjusted_source"
     build_retrain2(folder / "selected", source, folder / "retrain2", seed=ctx.seed)
     return str(folder / "retrain2")
 

@@ -135,8 +135,8 @@ class FusionModule(RetrievalTask):
         optimizer: ``sgd`` (the thesis's) or ``adamw`` (``momentum`` unused). AdamW
             steps each weight by about ``lr`` whatever its gradient's scale, which the
             weighted variant needs: one weight per input dimension, whose gradients
-            shrink with the input's length and vary with the descriptors (SGD at one
-            rate diverged on 40,960-d SynthTown inputs and crawled on 512-d ones).
+            shrink with the input's length and vary with the descriptors (an SGD rate
+            that trained the 512-d test input diverged on SynthTown's 40,960-d one).
         tns_m: negatives are farther than this (25 m RobotCar, 70 m Malaga).
         positive_radius_m: a positive (the nearest database image) lies within this.
         n_negatives: hard negatives per tuple (10).
