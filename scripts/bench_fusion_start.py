@@ -1,6 +1,6 @@
 """Where the weighted Hybrid-VL_FL starts: the untrained equal-weight concatenation
 [SD ‖ LD] of a finished pipeline run's stores, scored on its test split beside LD and SD
-alone (exact cosine search of each test query against the test database).
+alone (exact search of each test query against the test database, L2-normalised).
 
     python scripts/bench_fusion_start.py --run runs/pipeline/ablations/fusion_weighted_default
 
@@ -23,6 +23,7 @@ from semloc.data.descriptor_data import ConcatenatedDescriptors
 from semloc.data.table import GeoImageTable
 from semloc.io import write_json_atomic
 from semloc.retrieval.metrics import evaluate
+from semloc.retrieval.search import exact_search
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -35,8 +36,7 @@ def scores(folders: list[str], table: GeoImageTable) -> dict[str, float]:
     db, q = (found.vectors(t) for t in (database, queries))
     db /= np.linalg.norm(db, axis=1, keepdims=True)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    ranked = np.argsort(-(q @ db.T), axis=1, kind="stable")[:, :10]
-    result = evaluate(ranked, queries, database, ns=[1], ds=(5.0,))
+    result = evaluate(exact_search(q, db, k=10).indices, queries, database, ns=[1], ds=(5.0,))
     return {
         "recall@1": round(float(result["recall@N"][1]), 4),
         "top1_recall@5m": round(float(result["top1_recall@D"][5.0]), 4),
