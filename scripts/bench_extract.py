@@ -45,8 +45,8 @@ import torch
 
 from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
+from semloc.data.descriptor_store import PROGRESS_EVERY_S, DescriptorStore, DescriptorStoreWriter
 from semloc.data.loading import resolve_workers
-from semloc.descriptors.store import PROGRESS_EVERY_S, DescriptorStore, DescriptorStoreWriter
 from semloc.io import write_json_atomic
 from semloc.models.inference import batch_runner, inference_network
 from semloc.models.segmentation import build_deeplabv3plus

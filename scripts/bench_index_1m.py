@@ -45,7 +45,7 @@ import faiss
 import numpy as np
 from bench_retrieval import REPO, K, merge_json
 
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, is_complete_store
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter, is_complete_store
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import DescriptorIndex, recall_vs_exact
 from semloc.retrieval.search import SearchResult

@@ -40,8 +40,8 @@ from bench_self_training import oracle_table
 
 from semloc.data.table import GeoImageTable
 from semloc.io import write_json_atomic
+from semloc.pipeline.fit_stages import best_checkpoint, fit
 from semloc.pipeline.stages import table_overrides
-from semloc.pipeline.training import best_checkpoint, fit
 
 SIZE = (120, 160)
 

@@ -31,7 +31,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
 from semloc.io import write_json_atomic
-from semloc.retrieval.hybrid import fuse, select_w
+from semloc.retrieval.list_fusion.rules import fuse, select_w
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import SearchResult, exact_search
 from semloc.tasks.place_recognition import PlaceRecognitionModule

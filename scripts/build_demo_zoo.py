@@ -37,10 +37,10 @@ from semloc.data.datasets import mask_path
 from semloc.data.readers import read_dataset
 from semloc.data.synthtown import generate
 from semloc.io import write_json_atomic, write_with_atomic
-from semloc.training.projection import add_pca
+from semloc.tasks.projection import add_pca
 from semloc.zoo.bundle import bundle_size, read_yaml, write_yaml
+from semloc.zoo.card_metrics import evaluate_model
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
-from semloc.zoo.evaluate import evaluate_model
 from semloc.zoo.export import export_checkpoint
 from semloc.zoo.localizer import export_localizer
 from semloc.zoo.model import METRICS_FILE, load

@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
 from semloc.errors import SemlocInputError
-from semloc.io import NO_SPACE_ERRNOS, no_space
-from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
+from semloc.fit.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
+from semloc.io import NO_SPACE_ERRNOS, ensure_writable_dir, no_space
+from semloc.signals import Interrupted
 
 USER_ERROR = 2
 INDEX_KINDS = ("flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat")
@@ -113,22 +114,6 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def ensure_writable_dir(path: Path) -> Path:
-    """Create ``path`` if needed and prove it is writable, or raise a one-line error."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".semloc-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        if exc.errno in NO_SPACE_ERRNOS:
-            raise no_space(path) from None
-        raise SemlocInputError(
-            f"{path}: output directory not writable ({exc.strerror or exc})"
-        ) from None
-    return path
-
-
 def _cmd_data_synthtown(args: argparse.Namespace) -> None:
     from semloc.data.synthtown import generate
 
@@ -175,37 +160,18 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
-    from semloc.descriptors.baselines import BASELINES
-    from semloc.reporting.evaluation_hybrids import hybrid_requests
-    from semloc.reporting.evaluation_report import evaluate_and_report
-    from semloc.zoo.evaluate import checkpoint_describers, zoo_describers
+    from semloc.evaluation import run_evaluation
 
-    learnt = [m for m in args.methods if m not in BASELINES]
-    pairs = args.hybrid or []
-    if not pairs and args.fuse is not None:  # --fuse alone: the two learnt methods, LD first
-        if len(learnt) != 2:
-            raise SemlocInputError(
-                f"--fuse without --hybrid fuses two learnt methods (LD then SD), got {learnt}"
-            )
-        pairs = [learnt]
-    hybrids = hybrid_requests(pairs, args.fuse or "eq3.6", args.w)
-    args.methods += [m for h in hybrids for m in (h.ld, h.sd) if m not in args.methods]
-    # every method that is not a baseline is a checkpoint file or a zoo card / bundle (or
-    # SEGMENTER+SD): loaded (and so checked) before the output folder is made
-    learnt = [m for m in args.methods if m not in BASELINES]
-    checkpoints = [m for m in learnt if Path(m).is_file()]
-    zoo = [m for m in learnt if m not in checkpoints]
-    describers = checkpoint_describers(checkpoints, args.segmenter)
-    describers |= zoo_describers(zoo, args.segmenter) if zoo else {}
-    out = ensure_writable_dir(Path(args.out))
-    report = evaluate_and_report(
+    report = run_evaluation(
         Path(args.data),
         args.methods,
-        out,
-        split=args.split,
+        Path(args.out),
         format=args.format,
-        describers=describers,
-        hybrids=hybrids,
+        split=args.split,
+        segmenter=args.segmenter,
+        hybrid_pairs=args.hybrid or [],
+        fuse=args.fuse,
+        w=args.w,
         seed=args.seed,
     )
     print(f"report: {report}")
@@ -246,7 +212,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
 def _cmd_pca(args: argparse.Namespace) -> None:
     from semloc.models.checkpoint import read_checkpoint
     from semloc.tasks.place_recognition import PlaceRecognitionModule
-    from semloc.training.projection import add_pca
+    from semloc.tasks.projection import add_pca
 
     read_checkpoint(Path(args.ckpt))  # tensors and plain values only, before Lightning reads it
     # before add_pca embeds the training images: a PCA has at most as many dimensions as
@@ -336,7 +302,7 @@ def _add_segment_commands(sub) -> None:
 
 
 def _cmd_index_build(args: argparse.Namespace) -> None:
-    from semloc.descriptors.store import DescriptorStore
+    from semloc.data.descriptor_store import DescriptorStore
     from semloc.io import guard_output
     from semloc.retrieval.index import INDEX_FOLDER, SIDECAR_FILE, build_index
 
@@ -349,7 +315,7 @@ def _cmd_index_build(args: argparse.Namespace) -> None:
 
 
 def _cmd_index_search(args: argparse.Namespace) -> None:
-    from semloc.descriptors.store import DescriptorStore
+    from semloc.data.descriptor_store import DescriptorStore
     from semloc.io import guard_output_file, write_json_atomic
     from semloc.retrieval.index import DescriptorIndex
 

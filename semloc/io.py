@@ -149,6 +149,22 @@ def _replace_dir(new: Path, target: Path) -> None:
         shutil.rmtree(aside, ignore_errors=True)
 
 
+def ensure_writable_dir(path: Path) -> Path:
+    """Create ``path`` if needed and prove it is writable, or raise a one-line error."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".semloc-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        if exc.errno in NO_SPACE_ERRNOS:
+            raise no_space(path) from None
+        raise SemlocInputError(
+            f"{path}: output directory not writable ({exc.strerror or exc})"
+        ) from None
+    return path
+
+
 def guard_output(path: str | os.PathLike, marker: str, what: str) -> Path:
     """``path``, if a folder output may replace what is there: nothing, an empty folder, or
     a folder holding ``marker``, the sidecar that semloc writes into every such output

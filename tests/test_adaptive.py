@@ -6,8 +6,13 @@ import pytest
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import EARTH_RADIUS_M
-from semloc.retrieval.adaptive import FEATURES, AdaptiveFusion, fit_adaptive, query_features
-from semloc.retrieval.hybrid import fuse_linear
+from semloc.retrieval.list_fusion.adaptive import (
+    FEATURES,
+    AdaptiveFusion,
+    fit_adaptive,
+    query_features,
+)
+from semloc.retrieval.list_fusion.rules import fuse_linear
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import SearchResult
 

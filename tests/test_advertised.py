@@ -16,9 +16,9 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from semloc.cli import main
 from semloc.data.datamodule import GeoDataModule
+from semloc.data.descriptor_store import DescriptorStore
 from semloc.data.images import load_rgb
 from semloc.data.readers import read_dataset
-from semloc.descriptors.store import DescriptorStore
 from semloc.errors import SemlocInputError
 from semloc.geo import nearest_neighbour
 from semloc.retrieval.search import exact_search

@@ -10,17 +10,20 @@ PACKAGE = Path(__file__).resolve().parents[1] / "semloc"
 
 #: Lowest first. A module may import from its own layer and every layer below it.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("semloc.errors", "semloc.io", "semloc.geo", "semloc"),
-    ("semloc.data", "semloc.descriptors.store"),  # the two data contracts
+    ("semloc.errors", "semloc.io", "semloc.geo", "semloc.signals", "semloc"),
+    ("semloc.data",),  # the two data contracts: GeoImageTable, descriptor stores
     ("semloc.models", "semloc.descriptors"),
     ("semloc.retrieval",),
     ("semloc.reporting",),
-    ("semloc.training", "semloc.tasks", "semloc.callbacks"),
+    ("semloc.training",),  # losses, mining, distributed helpers: no Lightning module
+    ("semloc.tasks",),  # the LightningModules and their task-level steps
+    ("semloc.callbacks",),
+    ("semloc.fit",),  # the LightningCLI entry point: tasks + callbacks + datamodule
     ("semloc.weak",),
-    ("semloc.zoo", "semloc.pipeline"),
+    ("semloc.zoo", "semloc.pipeline", "semloc.evaluation"),
     ("semloc.cli", "semloc.__main__"),
 )
-ROOT_MODULES = {"__init__", "__main__", "cli", "errors", "io", "geo"}
+ROOT_MODULES = {"__init__", "__main__", "cli", "errors", "io", "geo", "signals"}
 
 
 def _module_name(path: Path) -> str:
@@ -90,7 +93,45 @@ def test_the_package_root_holds_only_the_listed_modules() -> None:
 
 
 def test_layers_of_known_modules() -> None:
-    assert _layer("semloc.data.table") < _layer("semloc.retrieval.hybrid")
+    assert _layer("semloc.data.table") < _layer("semloc.retrieval.list_fusion.rules")
     assert _layer("semloc.cli") == len(LAYERS) - 1
     assert _layer("semloc.io") == 0 and _layer("semloc") == 0
-    assert _layer("semloc.descriptors.store") < _layer("semloc.descriptors.baselines")
+    assert _layer("semloc.data.descriptor_store") < _layer("semloc.descriptors.baselines")
+    training_side = ["semloc.training.losses", "semloc.tasks.fusion", "semloc.callbacks.interrupt"]
+    layers = [_layer(m) for m in (*training_side, "semloc.fit.lightning_cli")]
+    assert layers == sorted(set(layers)), "training < tasks < callbacks < fit"
+    assert _layer("semloc.signals") == 0
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the semloc modules it imports (anywhere in its body, lazy imports too)."""
+    graph: dict[str, set[str]] = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        mine = _module_name(path)
+        targets = {_known(name) for _, name in _imports(path)}
+        graph[mine] = {t for t in targets if t != mine and t != "semloc"}
+    return graph
+
+
+def test_no_import_cycle() -> None:
+    """No module reaches itself through imports (a package's ``__init__`` re-exporting
+    its own modules excepted: that is the package, not a cycle between two jobs)."""
+    graph = _import_graph()
+    for module, targets in graph.items():  # a package's __init__ may import its children
+        graph[module] = {t for t in targets if not t.startswith(module + ".")}
+    state: dict[str, int] = {}
+    cycles: list[str] = []
+
+    def visit(module: str, stack: list[str]) -> None:
+        state[module] = 1
+        for target in sorted(graph.get(module, ())):
+            if state.get(target) == 1:
+                cycles.append(" -> ".join([*stack[stack.index(target) :], target]))
+            elif target not in state:
+                visit(target, [*stack, target])
+        state[module] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not cycles, "import cycles:\n" + "\n".join(cycles)

@@ -15,9 +15,9 @@ from jsonargparse import get_loader
 
 from semloc.cli import main
 from semloc.errors import SemlocInputError
-from semloc.pipeline import training
+from semloc.fit.lightning_cli import config_files, expand_config_arguments
+from semloc.pipeline import fit_stages
 from semloc.pipeline.config import validate
-from semloc.training.lightning_cli import config_files, expand_config_arguments
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
@@ -272,13 +272,13 @@ def test_fit_passes_each_config_as_a_repeated_config_argument(tmp_path, monkeypa
 
     def fake_cli(args):
         seen.append(args)
-        last = training.checkpoint_dir(tmp_path) / "last.ckpt"
+        last = fit_stages.checkpoint_dir(tmp_path) / "last.ckpt"
         last.parent.mkdir(parents=True, exist_ok=True)
         last.write_bytes(b"")
 
-    monkeypatch.setattr(training, "run_lightning_cli", fake_cli)
+    monkeypatch.setattr(fit_stages, "run_lightning_cli", fake_cli)
     section = {"config": ["/a.yaml", "/b.yaml"], "overrides": {"trainer": {"max_epochs": 1}}}
-    assert training.fit(section, tmp_path, {}).name == "last.ckpt"
+    assert fit_stages.fit(section, tmp_path, {}).name == "last.ckpt"
     configs = ["--config", "/a.yaml", "--config", "/b.yaml"]
     assert seen[0][:6] == ["fit", *configs, "--trainer.max_epochs=1"]
 

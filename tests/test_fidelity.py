@@ -26,8 +26,8 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.pipeline import run_pipeline, runner
 from semloc.pipeline.config import load_config, validate
+from semloc.pipeline.fit_stages import dotted_arguments
 from semloc.pipeline.stages import STAGE_NAMES, Context, Outputs, stages_for
-from semloc.pipeline.training import dotted_arguments
 from semloc.tasks.segmentation import SegmentationModule
 from semloc.weak import predict
 

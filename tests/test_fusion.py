@@ -12,8 +12,8 @@ from semloc.callbacks import RetrievalValidation
 from semloc.cli import main
 from semloc.data.datamodule import GeoDataModule
 from semloc.data.descriptor_data import ConcatenatedDescriptors
+from semloc.data.descriptor_store import DescriptorStoreWriter
 from semloc.data.readers import read_dataset
-from semloc.descriptors.store import DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.models.fusion import FusionNet, flattened_size
 from semloc.models.weighted_fusion import WeightedFusionNet

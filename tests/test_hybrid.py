@@ -4,12 +4,12 @@ import pytest
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import EARTH_RADIUS_M
-from semloc.retrieval.hybrid import (
+from semloc.reporting.w_ablation import plot_w_ablation
+from semloc.retrieval.list_fusion.rules import (
     equalise_histogram,
     fuse,
     fuse_linear,
     normalise_distances,
-    plot_w_ablation,
     select_w,
 )
 from semloc.retrieval.search import SearchResult

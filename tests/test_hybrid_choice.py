@@ -9,8 +9,8 @@ from test_hybrid import _synthetic, _tables
 
 from semloc.cli import main
 from semloc.errors import SemlocInputError
-from semloc.retrieval.hybrid import fuse
-from semloc.retrieval.hybrid_choice import choose_hybrid
+from semloc.retrieval.list_fusion.choice import choose_hybrid
+from semloc.retrieval.list_fusion.rules import fuse
 from semloc.retrieval.search import SearchResult
 
 

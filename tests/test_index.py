@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from semloc.cli import INDEX_KINDS, main
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.retrieval import index as index_module
 from semloc.retrieval.index import (

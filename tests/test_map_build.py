@@ -23,7 +23,7 @@ from semloc.cli import main
 from semloc.data.table import GeoImageTable
 from semloc.geo import haversine
 from semloc.models.netvlad import build_place_recognition_net
-from semloc.training.lightning_cli import Interrupted
+from semloc.signals import Interrupted
 from semloc.zoo.bundle import read_yaml
 from semloc.zoo.export import export_network
 from semloc.zoo.localizer import Localizer

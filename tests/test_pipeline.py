@@ -15,8 +15,8 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.pipeline import cache, run_pipeline
 from semloc.pipeline.config import load_config, validate
+from semloc.pipeline.fit_stages import dotted_arguments
 from semloc.pipeline.stages import STAGE_NAMES
-from semloc.pipeline.training import dotted_arguments
 from semloc.reporting.pipeline_report import hybrid_gains
 from semloc.reporting.report import compact_summary
 from semloc.retrieval.metrics import evaluate

@@ -9,7 +9,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from tiny_fits import tiny_netvlad_arguments
 
 from semloc.cli import main
-from semloc.descriptors.store import DescriptorStore
+from semloc.data.descriptor_store import DescriptorStore
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "netvlad" / "synthtown_rgb.yaml"

@@ -28,8 +28,8 @@ import yaml
 from PIL import Image
 
 from semloc.cli import main
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter
 from semloc.data.images import MAX_PIXELS, load_rgb
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.io import guard_output, write_json_atomic
 from semloc.pipeline.config import load_config

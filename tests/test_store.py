@@ -9,8 +9,8 @@ import torch
 
 from semloc.cli import main
 from semloc.data.datasets import GeoImageDataset, build_transform
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.data.readers import read_dataset
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError
 from semloc.models import PlaceRecognitionNet
 from semloc.tasks.extract import extract_store

@@ -21,8 +21,8 @@ from semloc.errors import SemlocInputError
 from semloc.geo import haversine
 from semloc.zoo.architectures import build_network
 from semloc.zoo.bundle import bundle_digest, read_yaml, write_checksums
+from semloc.zoo.card_metrics import evaluate_model
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, fetch, find_card, home_dir, list_cards
-from semloc.zoo.evaluate import evaluate_model
 from semloc.zoo.export import export_checkpoint, export_network
 from semloc.zoo.localizer import Localizer, export_localizer
 from semloc.zoo.map_rows import MapRows
@@ -312,7 +312,7 @@ def test_feature_level_localizer_with_a_fusion_network(synthtown_tiny, tmp_path)
 def test_adaptive_localizer_exports_its_weight_model_and_answers_like_a_fresh_fit(
     synthtown_tiny, tmp_path
 ):
-    from semloc.retrieval.adaptive import AdaptiveFusion
+    from semloc.retrieval.list_fusion.adaptive import AdaptiveFusion
 
     models = [
         find_card(LOCALIZER).bundle_folder() / "models" / r for r in ("segmentation", "ld", "sd")

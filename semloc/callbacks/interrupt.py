@@ -5,7 +5,7 @@ raise ``SIGTERMException`` at the end of the running batch (after its optimizer 
 any validation that follows it). That is a ``SystemExit`` without a code: the command
 exits 0 as if the fit had finished, and the partial epoch is not saved. SIGINT is a
 KeyboardInterrupt wherever it lands (mid-step too), which Lightning turns into exit 1.
-This callback, which :func:`semloc.training.lightning_cli.run_lightning_cli` gives every
+This callback, which :func:`semloc.fit.lightning_cli.run_lightning_cli` gives every
 trainer:
 
 - from the start of a fit, takes both signals: the first asks Lightning to stop at the
@@ -16,7 +16,7 @@ trainer:
 - when Lightning stops, saves ``last.ckpt`` where ``ModelCheckpoint(filename="last")``
   keeps it (:func:`last_checkpoint`), so that ``--ckpt_path`` resumes the epoch there;
 - and tells ``run_lightning_cli`` which signal came (:meth:`InterruptCheckpoint.interrupted`),
-  which raises :class:`~semloc.training.lightning_cli.Interrupted` (exit 143 / 130).
+  which raises :class:`~semloc.signals.Interrupted` (exit 143 / 130).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import lightning as L
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
-from semloc.training.lightning_cli import Interrupted, handling_stop_signals
+from semloc.signals import Interrupted, handling_stop_signals
 
 LAST = "last"
 

@@ -5,7 +5,7 @@ Lightning's way of running a trained model over a dataset: the datamodule's
 (:attr:`~semloc.data.datamodule.GeoDataModule.predict_tables`), the task's
 ``predict_step`` returns ``{"descriptors", "index"}`` (the table rows described), and this
 :class:`~lightning.pytorch.callbacks.BasePredictionWriter` streams each batch into a
-:class:`~semloc.descriptors.store.DescriptorStoreWriter`, one store
+:class:`~semloc.data.descriptor_store.DescriptorStoreWriter`, one store
 ``<out>/<traversal>.npy/.json`` per loader, with the sidecar ``semloc extract`` writes
 (model id and hash of the checkpoint, modality, L2 normalisation, precision). Only the
 batch being written is held in memory, and a store appears only once all its rows are
@@ -25,8 +25,8 @@ import numpy as np
 from lightning.pytorch.callbacks import BasePredictionWriter
 
 from semloc.data.datamodule import attached_datamodule
+from semloc.data.descriptor_store import DescriptorStoreWriter
 from semloc.data.table import GeoImageTable
-from semloc.descriptors.store import DescriptorStoreWriter
 from semloc.errors import SemlocInputError
 from semloc.models.inference import Precision
 from semloc.tasks.extract import store_meta

@@ -32,7 +32,7 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
 from semloc.data.datamodule import DATABASE, QUERIES, RETRIEVAL_ROLES, attached_datamodule
-from semloc.reporting.retrieval_grid import retrieval_grid
+from semloc.reporting.tensorboard import retrieval_grid
 from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
 from semloc.training.distributed import gather_table

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from semloc.data.descriptor_store import DescriptorStore, store_files
 from semloc.data.images import load_rgb
 from semloc.data.table import GeoImageTable
-from semloc.descriptors.store import DescriptorStore, store_files
 from semloc.errors import SemlocInputError
 
 

@@ -314,6 +314,16 @@ class GeoImageTable:
             }
         return GeoImageTable(df, root=root, positives=positives, source=self.source)
 
+    def with_split(self, split: str) -> GeoImageTable:
+        """A copy whose every row is in ``split``: e.g. a held-out half of the queries that
+        an evaluation uses as its validation split."""
+        return GeoImageTable(
+            self.df.assign(split=split),
+            root=self.root,
+            positives=self.positives,
+            source=self.source,
+        )
+
     def with_absolute_paths(self, root: Path) -> GeoImageTable:
         """A copy under ``root`` whose ``path`` and ``label_path`` are absolute, so that the
         table can be saved anywhere and still find its images."""

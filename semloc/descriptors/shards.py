@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, store_files
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.errors import SemlocInputError
 
 SHARD_KEY = "shard"

@@ -28,9 +28,9 @@ from semloc.errors import (
     integer,
     list_of,
 )
-from semloc.retrieval.adaptive import HYBRID_RULES
-from semloc.retrieval.methods import SINGLE_METHODS
-from semloc.training.lightning_cli import config_files
+from semloc.fit.lightning_cli import config_files
+from semloc.retrieval.list_fusion.adaptive import HYBRID_RULES
+from semloc.retrieval.method_registry import SINGLE_METHODS
 
 # section -> field -> (type(s), default); a default of REQUIRED must be given.
 REQUIRED = object()

@@ -20,7 +20,7 @@ from semloc.pipeline.stages import (
     stages_for,
 )
 from semloc.reporting.seeds_report import write_runs_report
-from semloc.training.lightning_cli import Interrupted
+from semloc.signals import Interrupted
 
 
 def _forced(force: Iterable[str], stages: tuple[Stage, ...]) -> set[str]:

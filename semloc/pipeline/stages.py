@@ -31,7 +31,7 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.pipeline.config import THESIS_QUERY_COUNTS
-from semloc.pipeline.training import check_section, fit
+from semloc.pipeline.fit_stages import check_section, fit
 
 Outputs = dict[str, Any]
 
@@ -393,8 +393,8 @@ def _fusion(ctx: Context) -> Outputs:
 
 
 def _search(ctx: Context) -> Outputs:
-    from semloc.pipeline.methods import search_split
-    from semloc.retrieval.hybrid_choice import choose_hybrid
+    from semloc.pipeline.split_search import search_split
+    from semloc.retrieval.list_fusion.choice import choose_hybrid
     from semloc.retrieval.search import save_results
 
     ev = ctx.cfg["evaluation"]

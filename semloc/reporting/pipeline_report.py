@@ -21,8 +21,8 @@ from semloc.data.table import GeoImageTable
 from semloc.reporting.gallery import disagreements, plot_gallery, top1_correct
 from semloc.reporting.report import MISSING, summary_schema, write_report
 from semloc.reporting.spread import paired_bootstrap_ci
-from semloc.retrieval.hybrid import plot_w_ablation
-from semloc.retrieval.methods import SINGLE_METHODS
+from semloc.reporting.w_ablation import plot_w_ablation
+from semloc.retrieval.method_registry import SINGLE_METHODS
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import load_results
 

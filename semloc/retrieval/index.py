@@ -1,6 +1,6 @@
 """faiss indexes over descriptor stores: exact, HNSW and IVF search, saved with a sidecar.
 
-:func:`build_index` turns a :class:`~semloc.descriptors.store.DescriptorStore` (or a bare
+:func:`build_index` turns a :class:`~semloc.data.descriptor_store.DescriptorStore` (or a bare
 ``(n, d)`` array) into a :class:`DescriptorIndex` whose :meth:`~DescriptorIndex.search`
 returns the same :class:`~semloc.retrieval.search.SearchResult` as
 :func:`~semloc.retrieval.search.exact_search`: one row per query, best first, Euclidean (not
@@ -63,7 +63,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from semloc import __version__
-from semloc.descriptors.store import DescriptorStore
+from semloc.data.descriptor_store import DescriptorStore
 from semloc.errors import SemlocInputError
 from semloc.io import atomic_dir, guard_output, read_json_sidecar
 from semloc.models.pca import PCAProjection, fit_pca

@@ -6,7 +6,7 @@ hyper-parameters that Lightning saves in the checkpoint
 (``datamodule_hyper_parameters``), and the images go through the same
 :class:`~semloc.data.datamodule.GeoDataModule` dataset code. Rows are embedded
 batch by batch and streamed into a resumable
-:class:`~semloc.descriptors.store.DescriptorStoreWriter`, so RAM stays bounded and
+:class:`~semloc.data.descriptor_store.DescriptorStoreWriter`, so RAM stays bounded and
 an interrupted run continues where it stopped; a store that is already complete
 for the same checkpoint and rows is kept as it is.
 """
@@ -34,11 +34,11 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Subset
 
 from semloc.data.datamodule import GeoDataModule
+from semloc.data.descriptor_store import DescriptorStoreWriter, is_complete_store, store_files
 from semloc.data.loading import AUTO, Workers, loader_options
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.shards import SHARD_KEY, Shard
-from semloc.descriptors.store import DescriptorStoreWriter, is_complete_store, store_files
 from semloc.errors import require_file
 from semloc.models.checkpoint import read_checkpoint
 from semloc.models.inference import Precision, batch_runner, inference_mode, inference_network

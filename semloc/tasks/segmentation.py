@@ -49,7 +49,7 @@ from semloc.errors import (
 )
 from semloc.models.checkpoint import read_checkpoint
 from semloc.models.segmentation import OUTPUT_STRIDES, AtrousRates, build_deeplabv3plus
-from semloc.reporting.panels import segmentation_panel
+from semloc.reporting.tensorboard import segmentation_panel
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, RetrievalTask
 
 Optimizer = Literal["adamw", "sgd"]

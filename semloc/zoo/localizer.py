@@ -3,9 +3,9 @@
 The full online path of the thesis (Fig. 3.1): segment the query (DeepLabV3+), describe
 it twice (LD: NetVLAD on the photograph; SD: NetVLAD on the colour-coded segmentation),
 search both descriptors in the prior map's faiss indexes, and fuse the two top-``K``
-lists, at decision level (Eq. 3.6, :func:`semloc.retrieval.hybrid.fuse`, weight ``W``) or at
-feature level (a Hybrid-VL_FL fusion network on ``[SD || LD]`` with its own index). The
-estimate is the position of the best fused match.
+lists, at decision level (Eq. 3.6, :func:`semloc.retrieval.list_fusion.rules.fuse`,
+weight ``W``) or at feature level (a Hybrid-VL_FL fusion network on ``[SD || LD]`` with its
+own index). The estimate is the position of the best fused match.
 
 Eq. 3.6 normalises each method's distances over *all* queries. A single online query
 has no such population, so the bundle keeps the validation queries' top-``K`` lists of
@@ -46,8 +46,8 @@ from PIL import Image
 from torch import Tensor
 
 from semloc import __version__
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter
 from semloc.data.images import load_rgb
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter
 from semloc.errors import (
     IMAGE_SIDES,
     TEXT,
@@ -61,10 +61,10 @@ from semloc.errors import (
     one_of,
 )
 from semloc.io import write_json_atomic, write_with_atomic
-from semloc.retrieval.adaptive import AdaptiveFusion, fit_adaptive
-from semloc.retrieval.hybrid import fuse, select_w
 from semloc.retrieval.index import DescriptorIndex, build_index
-from semloc.retrieval.methods import LOCALIZER_LISTS, localizer_fused_name
+from semloc.retrieval.list_fusion.adaptive import AdaptiveFusion, fit_adaptive
+from semloc.retrieval.list_fusion.rules import fuse, select_w
+from semloc.retrieval.method_registry import LOCALIZER_LISTS, localizer_fused_name
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import SearchResult
 from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bundle
@@ -106,7 +106,7 @@ class Match:
 class Localization:
     """Where one query was taken: the best fused match's position, the top matches, and
     each method's own candidates (the top-``K`` lists by their names in
-    :mod:`semloc.retrieval.methods`: ``ld_netvlad``, ``sd_netvlad`` and ``hybrid_dl`` or
+    :mod:`semloc.retrieval.method_registry`: ``ld_netvlad``, ``sd_netvlad`` and ``hybrid_dl`` or
     ``hybrid_fl``)."""
 
     lat: float
@@ -537,16 +537,17 @@ def export_localizer(
     The map is every database image of ``data`` (or of ``traversals``), described by the
     online path itself, so that map and query descriptors always agree. The geographic
     split of the LD model's training (its ``training.yaml``) gives the validation queries,
-    on which ``W`` is chosen (:func:`semloc.retrieval.hybrid.select_w`) unless given, and whose
-    top-``k`` lists become the fusion reference; the test queries are scored for
+    on which ``W`` is chosen (:func:`semloc.retrieval.list_fusion.rules.select_w`) unless
+    given, and whose top-``k`` lists become the fusion reference; the test queries are scored for
     ``metrics.json``. ``rule="adaptive"`` fits the query-adaptive weight model
-    (:func:`semloc.retrieval.adaptive.fit_adaptive`) on the same validation lists instead.
+    (:func:`semloc.retrieval.list_fusion.adaptive.fit_adaptive`) on the same validation
+    lists instead.
     ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``) switches to
     feature-level fusion.
     """
     if rule not in ("eq3.6", "adaptive"):
         raise SemlocInputError(f"fusion rule must be eq3.6 or adaptive, got {rule!r}")
-    from semloc.zoo.evaluate import datamodule_for
+    from semloc.zoo.card_metrics import datamodule_for
 
     models = {"segmentation": load(segmentation), "ld": load(ld), "sd": load(sd)}
     if fusion_model is not None:

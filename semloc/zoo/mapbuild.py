@@ -26,8 +26,8 @@ read unchanged):
   searched, its own row dropped), so that the population's distances are those of a query
   near, not at, a map image. ``K`` is therefore at most the map size minus one.
 - **W**: the one given, or :data:`DEFAULT_W`, the thesis's best value (Section 4.6: W =
-  0.1-0.2 were best; see :func:`~semloc.retrieval.hybrid.fuse`), as there are no validation
-  queries to choose it on; ``localizer.yaml`` records which (``fusion.w_source``).
+  0.1-0.2 were best; see :func:`~semloc.retrieval.list_fusion.rules.fuse`), as there are
+  no validation queries to choose it on; ``localizer.yaml`` records which (``fusion.w_source``).
 - **metrics.json**: no queries, so no recall: ``"queries": 0``, the map's counts, the
   reference population's size and the timings of the run.
 - **Centroids** (``fit_centroids``, and always for a model whose NetVLAD is uninitialised):
@@ -60,11 +60,11 @@ from rich.console import Console
 from rich.progress import MofNCompleteColumn, Progress
 from torch import Tensor
 
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter, is_complete_store
 from semloc.data.images import image_size
 from semloc.data.readers import detect_format, read_dataset
 from semloc.data.readers.common import IMAGE_EXTENSIONS
 from semloc.data.table import GeoImageTable
-from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, is_complete_store
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic
 from semloc.models.netvlad import (
@@ -75,7 +75,7 @@ from semloc.models.netvlad import (
 )
 from semloc.retrieval.index import DescriptorIndex
 from semloc.retrieval.search import SearchResult
-from semloc.training.lightning_cli import Interrupted, handling_stop_signals
+from semloc.signals import Interrupted, handling_stop_signals
 from semloc.zoo.bundle import SUMS_FILE, check_bundle_target, plain, write_yaml, writing_bundle
 from semloc.zoo.export import export_network
 from semloc.zoo.localizer import (

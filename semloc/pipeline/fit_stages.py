@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from semloc.errors import SemlocInputError
-from semloc.training.lightning_cli import run_lightning_cli
+from semloc.fit.lightning_cli import run_lightning_cli
 
 LOG_NAME = "tb"
 
@@ -78,8 +78,8 @@ def check_section(name: str, section: Mapping[str, Any], folder: Path) -> None:
     """Parse the fit of training section ``name`` as its stage will run it (LightningCLI's
     own checks of every key and type, nothing built); one line naming ``name`` and the
     field otherwise. ``folder`` stands for the data folder the stage will set."""
-    from semloc.training.checked_cli import check_arguments
-    from semloc.training.lightning_cli import expand_config_arguments
+    from semloc.fit.checked_cli import check_arguments
+    from semloc.fit.lightning_cli import expand_config_arguments
 
     args = fit_arguments(section, folder, {"data": {"root": str(folder)}})
     try:

@@ -1,6 +1,6 @@
-"""``semloc evaluate``: score methods on a dataset and write the report.
+"""The report of ``semloc evaluate``: score methods on a dataset and write it.
 
-Hybrids of any two methods (:mod:`semloc.reporting.evaluation_hybrids`) are chosen on
+Hybrids of any two methods (:mod:`semloc.evaluation.hybrids`) are chosen on
 validation queries that are not scored, and scored beside their inputs.
 
 With two or more methods the report says whether their differences are real: each method
@@ -18,13 +18,12 @@ import numpy as np
 
 from semloc.data.readers import read_dataset
 from semloc.data.synthtown import save_contact_sheets
-from semloc.reporting.evaluation_hybrids import (
+from semloc.evaluation.hybrids import (
     HybridRequest,
     add_hybrids,
     hybrids_markdown,
     keep_scored,
     validation_queries,
-    w_ablation_plots,
 )
 from semloc.reporting.pipeline_report import (
     Outcomes,
@@ -34,6 +33,7 @@ from semloc.reporting.pipeline_report import (
 )
 from semloc.reporting.report import write_report
 from semloc.reporting.spread import paired_bootstrap_ci
+from semloc.reporting.w_ablation import w_ablation_plots
 from semloc.retrieval.evaluation import TableDescriber, rank_methods, score_methods
 
 RADIUS_M = 25.0
@@ -96,7 +96,7 @@ def evaluate_and_report(
 ) -> Path:
     """Evaluate ``methods`` on the dataset at ``data`` (any reader: ``format``, detected
     when None) and write the report into ``out``; ``describers`` describe the methods that
-    are not baselines (zoo models: :func:`semloc.zoo.evaluate.zoo_describers`).
+    are not baselines (zoo models: :func:`semloc.evaluation.describers.zoo_describers`).
     ``hybrids`` fuse two of the methods, W chosen on validation queries (``seed``: of the
     random half used when the dataset has no val split to choose on)."""
     table = read_dataset(data, format=format)

@@ -11,7 +11,7 @@ whether their top-1 agree, and the mean rank in each list of the shared candidat
 On the validation split, for every W of the grid, a logistic regression learns
 P(the fused top-1 is a positive | features); at inference each query takes the W with
 the highest predicted probability. The fusion is the linear rule
-(:func:`~semloc.retrieval.hybrid.fuse_linear`), whose W = 0 and W = 1 are the LD and
+(:func:`~semloc.retrieval.list_fusion.rules.fuse_linear`), whose W = 0 and W = 1 are the LD and
 SD rankings themselves, so a query can fall back on either input entirely. The model
 is only used when it beats the best single W in a cross-validation on the validation
 split; otherwise the rule is that best fixed W (:attr:`AdaptiveFusion.adaptive` False).
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from semloc.errors import SemlocInputError
-from semloc.retrieval.hybrid import (
+from semloc.retrieval.list_fusion.rules import (
     DEFAULT_GRID,
     FUSION_RULES,
     _check_grid,

@@ -1,9 +1,9 @@
 """Ranked database lists of every method of the pipeline for one split's queries.
 
 The methods and how each ranks the database are those of the registry
-:mod:`semloc.retrieval.methods`; this module binds them to the pipeline's outputs
+:mod:`semloc.retrieval.method_registry`; this module binds them to the pipeline's outputs
 (descriptor stores, predicted masks, the fusion checkpoint). Decision-level hybrids
-(Eq. 3.6) fuse two of them (:mod:`semloc.retrieval.hybrid_choice`); their W is chosen on
+(Eq. 3.6) fuse two of them (:mod:`semloc.retrieval.list_fusion.choice`); their W is chosen on
 the validation split only.
 """
 
@@ -21,7 +21,7 @@ from semloc.descriptors.baselines import describe_table
 from semloc.retrieval.evaluation import MAX_N
 from semloc.retrieval.index import build_index
 from semloc.retrieval.keypoints import keypoint_search
-from semloc.retrieval.methods import METHODS, SINGLE_METHODS
+from semloc.retrieval.method_registry import METHODS, SINGLE_METHODS
 from semloc.retrieval.search import SearchResult
 
 

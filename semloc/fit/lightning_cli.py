@@ -5,7 +5,7 @@ store per traversal of ``data.root``, in the format of ``semloc extract``
 (:class:`~semloc.callbacks.prediction_writer.DescriptorPredictionWriter`).
 
 Its own module so that the command line (:mod:`semloc.cli`) and the pipeline's training
-stages (:mod:`semloc.pipeline.training`) both import it without importing each other.
+stages (:mod:`semloc.pipeline.fit_stages`) both import it without importing each other.
 
 A fit config may start with ``base: <path>`` (or a list of paths), relative to the config
 itself: the shared blocks of ``configs/trainer/``. Before LightningCLI sees the command
@@ -22,12 +22,8 @@ saves a resumable ``last.ckpt`` and raises :class:`Interrupted` (exit code 143 /
 
 from __future__ import annotations
 
-import os
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,48 +33,7 @@ from semloc.errors import SemlocInputError
 
 LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 BASE_KEY = "base"
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 _CONFIG_OPTIONS = ("-c", "--config")
-
-
-class Interrupted(BaseException):
-    """SIGTERM or SIGINT stopped the command; ``exit_code`` is 128 + the signal's number,
-    what a shell reports for a process the signal ended (143, 130).
-
-    A BaseException, as KeyboardInterrupt is: no ``except Exception`` on the way up
-    swallows it, every ``finally`` runs (temporary files removed, locks released), and
-    the pipeline records no stage that it stopped. ``saved`` is the checkpoint the
-    interrupted fit saved to resume from, if any."""
-
-    def __init__(self, signum: int, saved: Path | None = None) -> None:
-        self.signal = signal.Signals(signum)
-        self.exit_code = 128 + self.signal.value
-        self.saved = saved
-        resume = f" (saved {saved} to resume from)" if saved else ""
-        super().__init__(f"stopped by {self.signal.name}{resume}")
-
-
-@contextmanager
-def handling_stop_signals(react: Callable[[signal.Signals], None]) -> Iterator[None]:
-    """Within the block, SIGTERM and SIGINT call ``react(signal)`` in this process and do
-    nothing in a process forked from it; the previous handlers come back after it.
-    Outside the main thread, where Python sets no handlers, nothing changes (as with
-    Lightning's own)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    owner = os.getpid()
-
-    def handler(signum: int, frame: object) -> None:
-        if os.getpid() == owner:
-            react(signal.Signals(signum))
-
-    previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for signum, old in previous.items():
-            signal.signal(signum, old)
 
 
 class _QuotedDumper(yaml.SafeDumper):
@@ -185,7 +140,7 @@ def run_lightning_cli(argv: Sequence[str] | None) -> None:
     :class:`~semloc.data.datamodule.GeoDataModule`; ``argv`` None reads the command line.
     Configs with a ``base`` are expanded first (:func:`expand_config_arguments`). A bad
     key, type or value is one :class:`SemlocInputError` line naming the field
-    (:class:`~semloc.training.checked_cli.CheckedCLI`); ``--help`` prints the usage.
+    (:class:`~semloc.fit.checked_cli.CheckedCLI`); ``--help`` prints the usage.
 
     Every trainer gets an :class:`~semloc.callbacks.interrupt.InterruptCheckpoint` (a
     persistent callback, whatever the config's ``trainer.callbacks``): a SIGTERM or
@@ -194,7 +149,7 @@ def run_lightning_cli(argv: Sequence[str] | None) -> None:
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from semloc.callbacks.interrupt import InterruptCheckpoint
-    from semloc.training.checked_cli import cli
+    from semloc.fit.checked_cli import cli
 
     command_line = sys.argv
     args = None if argv is None else expand_config_arguments(argv)

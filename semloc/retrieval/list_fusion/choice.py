@@ -2,11 +2,11 @@
 applying the choice to others (thesis Section 4.6, Eq. 3.6).
 
 The pipeline and ``semloc evaluate`` share this. A hybrid fuses an LD and an SD method's
-top-k lists by a rule of :data:`~semloc.retrieval.adaptive.HYBRID_RULES`: ``eq3.6``
-(:func:`~semloc.retrieval.hybrid.fuse`), ``linear``
-(:func:`~semloc.retrieval.hybrid.fuse_linear`), each with one ``W`` given or swept on the
-validation queries (:func:`~semloc.retrieval.hybrid.select_w`), or ``adaptive`` (a W per
-query, :func:`~semloc.retrieval.adaptive.fit_adaptive`).
+top-k lists by a rule of :data:`~semloc.retrieval.list_fusion.adaptive.HYBRID_RULES`: ``eq3.6``
+(:func:`~semloc.retrieval.list_fusion.rules.fuse`), ``linear``
+(:func:`~semloc.retrieval.list_fusion.rules.fuse_linear`), each with one ``W`` given or swept on the
+validation queries (:func:`~semloc.retrieval.list_fusion.rules.select_w`), or ``adaptive`` (a W per
+query, :func:`~semloc.retrieval.list_fusion.adaptive.fit_adaptive`).
 
 **Fallback.** Eq. 3.6 at W = 0 is not LD alone (the shared candidates are re-ranked by
 both lists), and a W sweep has no "do not fuse" outcome, so on data where semantics do
@@ -25,8 +25,8 @@ import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.retrieval.adaptive import HYBRID_RULES, AdaptiveFusion, fit_adaptive
-from semloc.retrieval.hybrid import FUSION_RULES, select_w
+from semloc.retrieval.list_fusion.adaptive import HYBRID_RULES, AdaptiveFusion, fit_adaptive
+from semloc.retrieval.list_fusion.rules import FUSION_RULES, select_w
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, is_positive_matrix, positives_from_table
 from semloc.retrieval.search import SearchResult
 

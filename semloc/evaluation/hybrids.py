@@ -9,7 +9,7 @@ Where the validation queries come from:
   seeded random half of the evaluated queries; every method, inputs and hybrids alike, is
   then scored on the other half only, so the report compares them on the same queries.
 
-Each hybrid is chosen with ``fallback`` on (:func:`~semloc.retrieval.hybrid_choice.
+Each hybrid is chosen with ``fallback`` on (:func:`~semloc.retrieval.list_fusion.choice.
 choose_hybrid`): one that does not beat its better input on the validation queries is
 that input, and the report says which.
 """
@@ -18,16 +18,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.retrieval.adaptive import HYBRID_RULES
 from semloc.retrieval.evaluation import TableDescriber, rank_methods
-from semloc.retrieval.hybrid_choice import choose_hybrid
+from semloc.retrieval.list_fusion.adaptive import HYBRID_RULES
+from semloc.retrieval.list_fusion.choice import choose_hybrid
 from semloc.retrieval.search import SearchResult
 
 FUSED_K = 10  # candidates of each list fused (the thesis's k)
@@ -99,7 +98,7 @@ def validation_queries(
     held = np.zeros(len(queries), dtype=bool)
     held[order[: len(queries) // 2]] = True
     val = queries.subset(held)
-    val.df = val.df.assign(split="val")  # the half is this evaluation's validation split
+    val = val.with_split("val")  # the half is this evaluation's validation split
     val_ranked = {m: _rows(ranked[m], held) for m in methods}
     return ValidationQueries(val_ranked, val, database, ~held, f"a seeded half (seed {seed})")
 
@@ -174,18 +173,3 @@ def hybrids_markdown(records: Mapping[str, Mapping[str, Any]]) -> str:
             f"| {v['ld_recall@1']:.3f} | {v['sd_recall@1']:.3f} | {used} |"
         )
     return "\n".join(lines) + "\n"
-
-
-def w_ablation_plots(records: Mapping[str, Mapping[str, Any]], out: Path) -> dict[str, Path]:
-    """A W ablation plot (validation Recall@1/5 per W) of each hybrid whose W was swept,
-    as the pipeline draws them: ``{caption: path}`` for the report."""
-    from semloc.retrieval.hybrid import plot_w_ablation
-
-    images = {}
-    for i, (name, record) in enumerate(records.items()):
-        if len(record["curve"]) > 1:
-            target = out / f"w_ablation_{i}.png"
-            curve = {float(w): c for w, c in record["curve"].items()}
-            plot_w_ablation(curve, target, chosen_w=record["w_selected"])
-            images[f"W ablation of {name} (validation queries)"] = target
-    return images

@@ -12,21 +12,19 @@ post-processing:
    score and the ``k`` best form the hybrid result (:func:`fuse`).
 
 The weight ``W`` (SD's share; ``1 - W`` is LD's) is chosen on the validation split
-(:func:`select_w`) and its ablation curve drawn like Figs. 4.13-4.14 (Section 4.6,
-:func:`plot_w_ablation`).
+(:func:`select_w`); its ablation curve is drawn like Figs. 4.13-4.14 (Section 4.6) by
+:func:`semloc.reporting.w_ablation.plot_w_ablation`.
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from semloc.errors import SemlocInputError
-from semloc.io import write_with_atomic
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import SearchResult
 
@@ -38,7 +36,6 @@ RECALL_NS = (1, 5, 10)
 TOP1_D_M = 25.0
 TOP1_KEY = "top1_recall@25m"
 METRIC_KEYS = tuple(f"recall@{n}" for n in RECALL_NS) + (TOP1_KEY,)
-PLOTTED = ("recall@1", "recall@5")
 
 
 # ------------------------------------------------------------------ distance pre-processing
@@ -318,40 +315,3 @@ def select_w(
         raise SemlocInputError(f"metric {metric!r} not available (k too small or no positions)")
     best_w = min(curve, key=lambda w: (-curve[w][metric], w))
     return best_w, curve
-
-
-def plot_w_ablation(
-    curve: Mapping[float, Mapping[str, float]],
-    target_png: str | os.PathLike,
-    chosen_w: float | None = None,
-) -> None:
-    """Write the W ablation curve (Figs. 4.13-4.14): recall@1 and recall@5 against ``W``.
-
-    ``curve`` is :func:`select_w`'s output (keys may be strings, as read back from JSON);
-    ``chosen_w``, when given, is marked with a dashed vertical line. Written atomically.
-    """
-    if not curve:
-        raise SemlocInputError(f"{target_png}: nothing to plot (empty W curve)")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # only when plotting
-    from matplotlib.figure import Figure
-
-    ws = sorted(curve, key=float)
-    fig = Figure(figsize=(5.0, 3.6), layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    for key, marker in zip(PLOTTED, "os", strict=True):
-        pts = [(float(w), float(curve[w][key])) for w in ws if key in curve[w]]
-        if pts:
-            ax.plot(*zip(*pts, strict=True), marker=marker, label=key)
-    if chosen_w is not None:
-        ax.axvline(float(chosen_w), color="grey", linestyle="--", label=f"chosen W = {chosen_w:g}")
-    ax.set(
-        title="Hybrid-VL_DL: W ablation",
-        xlabel="W (SD-VL weight)",
-        ylabel="recall",
-        xlim=(-0.02, 1.02),
-        ylim=(0.0, 1.02),
-    )
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize="small")
-    write_with_atomic(target_png, lambda path: fig.savefig(path, dpi=100))

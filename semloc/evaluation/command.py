@@ -1,0 +1,63 @@
+"""The ``semloc evaluate`` command: what the command line asked, checked and loaded
+before the output folder is made, then the report (:mod:`semloc.evaluation.report`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from semloc.descriptors.baselines import BASELINES
+from semloc.errors import SemlocInputError
+from semloc.evaluation.describers import checkpoint_describers, zoo_describers
+from semloc.evaluation.hybrids import hybrid_requests
+from semloc.evaluation.report import evaluate_and_report
+from semloc.io import ensure_writable_dir
+
+
+def run_evaluation(
+    data: Path,
+    methods: Sequence[str],
+    out: Path,
+    *,
+    format: str | None = None,
+    split: str | None = None,
+    segmenter: str | None = None,
+    hybrid_pairs: Sequence[Sequence[str]] = (),
+    fuse: str | None = None,
+    w: float | None = None,
+    seed: int = 0,
+) -> Path:
+    """Evaluate ``methods`` (baselines, checkpoint files, zoo cards or bundles,
+    ``SEGMENTER+SD``) on the dataset at ``data`` and write the report into ``out``;
+    returns the report's path.
+
+    ``hybrid_pairs`` are (LD, SD) pairs to fuse with rule ``fuse`` (Eq. 3.6 by default)
+    and a fixed ``w`` or one chosen on validation queries; ``fuse`` without pairs fuses
+    the two learnt methods, LD first. A hybrid's inputs are evaluated too. Every model
+    is loaded (and so checked) before ``out`` is made."""
+    methods = list(methods)
+    learnt = [m for m in methods if m not in BASELINES]
+    pairs = list(hybrid_pairs)
+    if not pairs and fuse is not None:  # --fuse alone: the two learnt methods, LD first
+        if len(learnt) != 2:
+            raise SemlocInputError(
+                f"--fuse without --hybrid fuses two learnt methods (LD then SD), got {learnt}"
+            )
+        pairs = [learnt]
+    hybrids = hybrid_requests(pairs, fuse or "eq3.6", w)
+    methods += [m for h in hybrids for m in (h.ld, h.sd) if m not in methods]
+    learnt = [m for m in methods if m not in BASELINES]
+    checkpoints = [m for m in learnt if Path(m).is_file()]
+    zoo = [m for m in learnt if m not in checkpoints]
+    describers = checkpoint_describers(checkpoints, segmenter)
+    describers |= zoo_describers(zoo, segmenter) if zoo else {}
+    return evaluate_and_report(
+        data,
+        methods,
+        ensure_writable_dir(out),
+        split=split,
+        format=format,
+        describers=describers,
+        hybrids=hybrids,
+        seed=seed,
+    )
