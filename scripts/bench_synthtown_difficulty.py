@@ -24,7 +24,7 @@ from pathlib import Path
 
 from semloc.data.synthtown import generate
 from semloc.io import write_json_atomic
-from semloc.retrieval.evaluation import evaluate_methods
+from semloc.retrieval.scoring import evaluate_methods
 
 METHODS = ("thumbnail", "sd_handcrafted_gt")
 REPO = Path(__file__).resolve().parents[1]

@@ -42,7 +42,7 @@ from semloc.zoo.bundle import bundle_size, read_yaml, write_yaml
 from semloc.zoo.card_metrics import evaluate_model
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
 from semloc.zoo.export import export_checkpoint
-from semloc.zoo.localizer import export_localizer
+from semloc.zoo.localizer_export import export_localizer
 from semloc.zoo.model import METRICS_FILE, load
 
 REPO = Path(__file__).resolve().parents[1]

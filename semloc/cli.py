@@ -159,6 +159,37 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
     print(json.dumps(split_summary(table)))
 
 
+def _add_data_commands(sub) -> None:
+    """``semloc data synthtown|info|split``."""
+    from semloc.data.synthtown import PRESET_NAMES
+
+    data = sub.add_parser("data", help="generate and inspect datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True, parser_class=_Parser)
+    p = dsub.add_parser("synthtown", help="generate the SynthTown procedural dataset")
+    p.add_argument("--preset", choices=PRESET_NAMES, default="small")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--size", type=_size, default=None, help="image size WxH (default: preset)")
+    p.set_defaults(func=_cmd_data_synthtown)
+    p = dsub.add_parser("info", help="counts per traversal / role / split of a dataset")
+    p.add_argument("path", help="dataset folder or manifest.csv")
+    p.add_argument("--format", default=None, help="reader name (default: detect)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_data_info)
+    p = dsub.add_parser("split", help="(re)assign geographic train/val/test splits in place")
+    p.add_argument("path", help="folder with manifest.csv")
+    p.add_argument(
+        "--gap", type=non_negative_float, default=25.0, help="guard gap in metres (>= TNS)"
+    )
+    p.add_argument("--variant", type=non_negative_int, default=0)
+    p.add_argument(
+        "--by",
+        default="length",
+        help="cut thirds by route length (default) or by image count ('images', the thesis)",
+    )
+    p.set_defaults(func=_cmd_data_split)
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> None:
     from semloc.evaluation import run_evaluation
 
@@ -175,6 +206,45 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         seed=args.seed,
     )
     print(f"report: {report}")
+
+
+def _add_evaluate_command(sub) -> None:
+    """``semloc evaluate``."""
+    from semloc.descriptors.baselines import BASELINES
+
+    p = sub.add_parser("evaluate", help="evaluate baselines and zoo models; write a report")
+    p.add_argument("--data", required=True, help="dataset folder (any reader)")
+    p.add_argument("--format", default=None, help="dataset format (detected when omitted)")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=sorted(BASELINES),
+        metavar="METHOD",
+        help=f"baselines ({', '.join(sorted(BASELINES))}), checkpoints, zoo cards or bundles; "
+        "SEGMENTER+SD: an SD model on that segmenter's masks",
+    )
+    p.add_argument(
+        "--segmenter", default=None, help="zoo card or bundle labelling SD models' input"
+    )
+    p.add_argument(
+        "--hybrid",
+        nargs=2,
+        action="append",
+        metavar=("LD", "SD"),
+        help="fuse two methods (repeatable); W chosen on validation queries that are not scored",
+    )
+    p.add_argument(
+        "--fuse",
+        choices=["eq36", "eq3.6", "linear", "adaptive"],
+        default=None,
+        help="the hybrids' rule: Eq. 3.6 (default), linear, or a W per query (adaptive); "
+        "without --hybrid, fuses the two learnt --methods (LD first, SD second)",
+    )
+    p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
+    p.add_argument("--seed", type=int, default=0, help="seed of the validation half")
+    p.add_argument("--split", choices=["train", "val", "test"], default=None)
+    p.add_argument("--out", required=True, help="report folder")
+    p.set_defaults(func=_cmd_evaluate)
 
 
 def _cmd_extract(args: argparse.Namespace) -> None:
@@ -209,6 +279,35 @@ def _cmd_extract(args: argparse.Namespace) -> None:
         print(store)
 
 
+def _add_extract_command(sub) -> None:
+    """``semloc extract``."""
+    p = sub.add_parser("extract", help="descriptor stores of a trained model, one per traversal")
+    p.add_argument("--ckpt", help="checkpoint of a PlaceRecognitionModule")
+    p.add_argument("--data", help="dataset folder (any reader)")
+    p.add_argument("--out", required=True, help="folder of the stores")
+    p.add_argument("--shard", default=None, help="i/N: describe the i-th of N slices only")
+    p.add_argument(
+        "--merge", nargs="+", default=None, metavar="DIR", help="merge the shards in these folders"
+    )
+    p.add_argument("--traversal", default=None)
+    p.add_argument("--split", choices=["train", "val", "test"], default=None)
+    p.add_argument("--role", choices=["database", "query"], default=None)
+    p.add_argument("--batch-size", type=positive_int, default=32)
+    p.add_argument(
+        "--precision",
+        choices=["fp32", "bf16"],
+        default="fp32",
+        help="fp32: the training numbers; bf16: faster, but it moves descriptors",
+    )
+    p.add_argument(
+        "--num-workers",
+        type=workers,
+        default="auto",
+        help="image-decoding worker processes (auto: none on 2 cores, half the cores above)",
+    )
+    p.set_defaults(func=_cmd_extract)
+
+
 def _cmd_pca(args: argparse.Namespace) -> None:
     from semloc.models.checkpoint import read_checkpoint
     from semloc.tasks.place_recognition import PlaceRecognitionModule
@@ -224,6 +323,19 @@ def _cmd_pca(args: argparse.Namespace) -> None:
             f"--dim {args.dim}: above the {netvlad_dim}-d NetVLAD descriptors of {args.ckpt}"
         )
     print(add_pca(args.ckpt, args.out, args.dim, whiten=not args.no_whiten, data=args.data))
+
+
+def _add_pca_command(sub) -> None:
+    """``semloc pca``."""
+    p = sub.add_parser("pca", help="add a PCA(+whitening) projection to a NetVLAD checkpoint")
+    p.add_argument("--ckpt", required=True, help="trained PlaceRecognitionModule checkpoint")
+    p.add_argument(
+        "--dim", type=positive_int, required=True, help="output dimension (thesis: 16384)"
+    )
+    p.add_argument("--out", required=True, help="new checkpoint with the projection")
+    p.add_argument("--no-whiten", action="store_true", help="plain PCA, no whitening")
+    p.add_argument("--data", default=None, help="dataset (default: the one trained on)")
+    p.set_defaults(func=_cmd_pca)
 
 
 def _cmd_segment_predict(args: argparse.Namespace) -> None:
@@ -380,120 +492,8 @@ def _cmd_pipeline(args: argparse.Namespace) -> None:
     print(f"report: {records['report']['outputs']['report']}")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every ``semloc`` subcommand."""
-    from semloc.data.synthtown import PRESET_NAMES
-    from semloc.descriptors.baselines import BASELINES
-
-    parser = _Parser(
-        prog="semloc",
-        description=__doc__.splitlines()[0],
-        epilog="training: semloc fit|validate|test|predict --config CONFIG.yaml (LightningCLI)",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    data = sub.add_parser("data", help="generate and inspect datasets")
-    dsub = data.add_subparsers(dest="data_command", required=True, parser_class=_Parser)
-    p = dsub.add_parser("synthtown", help="generate the SynthTown procedural dataset")
-    p.add_argument("--preset", choices=PRESET_NAMES, default="small")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--size", type=_size, default=None, help="image size WxH (default: preset)")
-    p.set_defaults(func=_cmd_data_synthtown)
-    p = dsub.add_parser("info", help="counts per traversal / role / split of a dataset")
-    p.add_argument("path", help="dataset folder or manifest.csv")
-    p.add_argument("--format", default=None, help="reader name (default: detect)")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_cmd_data_info)
-    p = dsub.add_parser("split", help="(re)assign geographic train/val/test splits in place")
-    p.add_argument("path", help="folder with manifest.csv")
-    p.add_argument(
-        "--gap", type=non_negative_float, default=25.0, help="guard gap in metres (>= TNS)"
-    )
-    p.add_argument("--variant", type=non_negative_int, default=0)
-    p.add_argument(
-        "--by",
-        default="length",
-        help="cut thirds by route length (default) or by image count ('images', the thesis)",
-    )
-    p.set_defaults(func=_cmd_data_split)
-
-    p = sub.add_parser("evaluate", help="evaluate baselines and zoo models; write a report")
-    p.add_argument("--data", required=True, help="dataset folder (any reader)")
-    p.add_argument("--format", default=None, help="dataset format (detected when omitted)")
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        default=sorted(BASELINES),
-        metavar="METHOD",
-        help=f"baselines ({', '.join(sorted(BASELINES))}), checkpoints, zoo cards or bundles; "
-        "SEGMENTER+SD: an SD model on that segmenter's masks",
-    )
-    p.add_argument(
-        "--segmenter", default=None, help="zoo card or bundle labelling SD models' input"
-    )
-    p.add_argument(
-        "--hybrid",
-        nargs=2,
-        action="append",
-        metavar=("LD", "SD"),
-        help="fuse two methods (repeatable); W chosen on validation queries that are not scored",
-    )
-    p.add_argument(
-        "--fuse",
-        choices=["eq36", "eq3.6", "linear", "adaptive"],
-        default=None,
-        help="the hybrids' rule: Eq. 3.6 (default), linear, or a W per query (adaptive); "
-        "without --hybrid, fuses the two learnt --methods (LD first, SD second)",
-    )
-    p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
-    p.add_argument("--seed", type=int, default=0, help="seed of the validation half")
-    p.add_argument("--split", choices=["train", "val", "test"], default=None)
-    p.add_argument("--out", required=True, help="report folder")
-    p.set_defaults(func=_cmd_evaluate)
-
-    p = sub.add_parser("extract", help="descriptor stores of a trained model, one per traversal")
-    p.add_argument("--ckpt", help="checkpoint of a PlaceRecognitionModule")
-    p.add_argument("--data", help="dataset folder (any reader)")
-    p.add_argument("--out", required=True, help="folder of the stores")
-    p.add_argument("--shard", default=None, help="i/N: describe the i-th of N slices only")
-    p.add_argument(
-        "--merge", nargs="+", default=None, metavar="DIR", help="merge the shards in these folders"
-    )
-    p.add_argument("--traversal", default=None)
-    p.add_argument("--split", choices=["train", "val", "test"], default=None)
-    p.add_argument("--role", choices=["database", "query"], default=None)
-    p.add_argument("--batch-size", type=positive_int, default=32)
-    p.add_argument(
-        "--precision",
-        choices=["fp32", "bf16"],
-        default="fp32",
-        help="fp32: the training numbers; bf16: faster, but it moves descriptors",
-    )
-    p.add_argument(
-        "--num-workers",
-        type=workers,
-        default="auto",
-        help="image-decoding worker processes (auto: none on 2 cores, half the cores above)",
-    )
-    p.set_defaults(func=_cmd_extract)
-
-    p = sub.add_parser("pca", help="add a PCA(+whitening) projection to a NetVLAD checkpoint")
-    p.add_argument("--ckpt", required=True, help="trained PlaceRecognitionModule checkpoint")
-    p.add_argument(
-        "--dim", type=positive_int, required=True, help="output dimension (thesis: 16384)"
-    )
-    p.add_argument("--out", required=True, help="new checkpoint with the projection")
-    p.add_argument("--no-whiten", action="store_true", help="plain PCA, no whitening")
-    p.add_argument("--data", default=None, help="dataset (default: the one trained on)")
-    p.set_defaults(func=_cmd_pca)
-
-    _add_segment_commands(sub)
-    _add_index_commands(sub)
-    from semloc.zoo.cli import add_zoo_commands  # export, localize, zoo list|info|fetch
-
-    add_zoo_commands(sub, _Parser)
-
+def _add_pipeline_command(sub) -> None:
+    """``semloc pipeline``."""
     p = sub.add_parser("pipeline", help="every stage, data to report, with cached artifacts")
     p.add_argument("--config", required=True, help="configs/pipeline/<dataset>.yaml")
     p.add_argument("--out", required=True, help="run folder (stages, report.md, report.json)")
@@ -502,6 +502,26 @@ def build_parser() -> argparse.ArgumentParser:
         "--force", nargs="+", default=[], metavar="STAGE", help="rerun these stages (or all)"
     )
     p.set_defaults(func=_cmd_pipeline)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every ``semloc`` subcommand, one ``_add_<group>`` each."""
+    from semloc.zoo.cli import add_zoo_commands  # export, localize, map, serve, zoo
+
+    parser = _Parser(
+        prog="semloc",
+        description=__doc__.splitlines()[0],
+        epilog="training: semloc fit|validate|test|predict --config CONFIG.yaml (LightningCLI)",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_data_commands(sub)
+    _add_evaluate_command(sub)
+    _add_extract_command(sub)
+    _add_pca_command(sub)
+    _add_segment_commands(sub)
+    _add_index_commands(sub)
+    add_zoo_commands(sub, _Parser)
+    _add_pipeline_command(sub)
     return parser
 
 

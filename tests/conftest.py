@@ -9,6 +9,21 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 REPO = Path(__file__).resolve().parents[1]
 
 
+def one_line_error(capsys, argv, *needles) -> str:
+    """Run ``semloc argv``; assert the documented bad-input outcome: exit code 2 and one
+    line on stderr, ``semloc: error: ...``, no traceback, holding every needle. Returns
+    the line. (Imported by the test files: ``from conftest import one_line_error``.)"""
+    from semloc.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("semloc: error:") and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """Real data sets of ../shared/data (or $SEMLOC_SHARED_DATA); skip when absent."""

@@ -135,3 +135,38 @@ def test_no_import_cycle() -> None:
         if module not in state:
             visit(module, [module])
     assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+#: The modules outside ``semloc/data/`` that read a table's raw DataFrame, each named in
+#: docs/architecture.md ("Contracts"): pandas computations of weak supervision.
+RAW_TABLE_READERS = {
+    "semloc/weak/_common.py",
+    "semloc/weak/predict.py",
+    "semloc/weak/retrain_sets.py",
+    "semloc/weak/select.py",
+}
+
+
+def test_raw_table_access_outside_the_data_layer_is_only_where_the_docs_say() -> None:
+    readers = set()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE.parent).as_posix()
+        if rel.startswith("semloc/data/"):
+            continue
+        tree = ast.parse(path.read_text())
+        if any(isinstance(n, ast.Attribute) and n.attr == "df" for n in ast.walk(tree)):
+            readers.add(rel)
+    assert readers == RAW_TABLE_READERS
+    docs = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    assert all(f"`{rel.removeprefix('semloc/')}`" in docs for rel in RAW_TABLE_READERS)
+
+
+def test_the_module_map_of_the_docs_names_every_module() -> None:
+    docs = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    module_map = docs[docs.index("## Module map") : docs.index("## Contracts")]
+    missing = sorted(
+        path.relative_to(PACKAGE).as_posix()
+        for path in PACKAGE.rglob("*.py")
+        if path.name != "__init__.py" and path.name not in module_map
+    )
+    assert not missing, f"modules missing from the module map of docs/architecture.md: {missing}"

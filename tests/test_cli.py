@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import one_line_error
 
 from semloc.cli import main
 
@@ -26,16 +27,6 @@ def _tree_hashes(root: Path) -> dict[str, str]:
         for p in sorted(root.rglob("*"))
         if p.is_file() and p.suffix in (".png", ".csv")
     }
-
-
-def _one_line_error(capsys, argv, *needles) -> str:
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("semloc: error:")
-    for needle in needles:
-        assert needle in err
-    return err
 
 
 def test_synthtown_is_byte_identical_across_runs(tiny, tmp_path):
@@ -71,7 +62,7 @@ def test_nonexistent_folder_exits_2_without_traceback():
 
 
 def test_unknown_preset(capsys, tmp_path):
-    _one_line_error(
+    one_line_error(
         capsys, ["data", "synthtown", "--preset", "huge", "--out", str(tmp_path)], "huge", "tiny"
     )
 
@@ -79,7 +70,7 @@ def test_unknown_preset(capsys, tmp_path):
 def test_output_directory_not_writable(capsys, tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
-    _one_line_error(
+    one_line_error(
         capsys,
         ["data", "synthtown", "--preset", "tiny", "--out", str(blocker / "sub")],
         str(blocker / "sub"),
@@ -91,7 +82,7 @@ def test_manifest_with_nan_coordinates(capsys, tmp_path):
     (tmp_path / "manifest.csv").write_text(
         "path,traversal,role,lat,lon\na.png,ref,database,36.7,-4.4\nb.png,ref,query,nan,-4.4\n"
     )
-    _one_line_error(capsys, ["data", "info", str(tmp_path)], "manifest.csv", "NaN", "rows 1")
+    one_line_error(capsys, ["data", "info", str(tmp_path)], "manifest.csv", "NaN", "rows 1")
 
 
 def test_corrupt_image_is_named(capsys, tiny, tmp_path):
@@ -101,7 +92,7 @@ def test_corrupt_image_is_named(capsys, tiny, tmp_path):
     shutil.copytree(tiny, data)
     victim = sorted((data / "night" / "rgb").glob("*.png"))[0]
     victim.write_bytes(b"\x89PNG\r\n\x1a\n broken")
-    _one_line_error(
+    one_line_error(
         capsys,
         ["evaluate", "--data", str(data), "--methods", "thumbnail", "--out", str(tmp_path / "r")],
         str(victim),
@@ -110,7 +101,7 @@ def test_corrupt_image_is_named(capsys, tiny, tmp_path):
 
 
 def test_bad_size_argument(capsys, tmp_path):
-    _one_line_error(
+    one_line_error(
         capsys,
         ["data", "synthtown", "--preset", "tiny", "--out", str(tmp_path), "--size", "big"],
         "WxH",

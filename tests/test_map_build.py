@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import one_line_error
 from PIL import Image
 from test_vpr_readers import _dms, gps_exif
-from test_zoo import _one_line_error
 
 from semloc.cli import main
 from semloc.data.table import GeoImageTable
@@ -204,14 +204,14 @@ def test_a_too_small_map_or_a_pca_model_cannot_refit(frames, photos, tiny_sd, tm
     two = _write_photos(tmp_path / "two", frames[:2], [True, True])
     models = ["--ld", str(TINY), "--sd", str(tiny_sd), "--segmenter", str(SEGMENTER)]
     argv = ["map", "build", "--images", str(two), *models, "--out", str(tmp_path / "m")]
-    _one_line_error(
+    one_line_error(
         capsys,
         [*argv, "--k", "1", "--fit-centroids"],
         "map too small to fit the LD NetVLAD centroids: 2 images give 60 local features",
         "at least 3 images",
     )
     argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(tmp_path / "m")]
-    _one_line_error(capsys, [*argv, "--fit-centroids", "--k", "3"], "sd: cannot refit", "PCA")
+    one_line_error(capsys, [*argv, "--fit-centroids", "--k", "3"], "sd: cannot refit", "PCA")
     assert not (tmp_path / "m").exists() and not (tmp_path / "m.partial").exists()
 
 
@@ -219,10 +219,10 @@ def test_a_too_small_map_or_a_pca_model_cannot_refit(frames, photos, tiny_sd, tm
 def test_an_image_without_position_or_a_large_k_is_one_line(frames, photos, tmp_path, capsys):
     untagged = _write_photos(tmp_path / "mixed", frames[:3], [False, True, True])
     argv = ["map", "build", *MODELS, "--out", str(tmp_path / "m")]
-    _one_line_error(capsys, [*argv, "--images", str(untagged)], "mixed/IMG_0000.jpg: no EXIF GPS")
+    one_line_error(capsys, [*argv, "--images", str(untagged)], "mixed/IMG_0000.jpg: no EXIF GPS")
     listed = _write_photos(tmp_path / "listed", frames[:3], [False] * 3)
     rows = [f"IMG_{i:04d}.jpg,{_position(i)[0]},{_position(i)[1]},listed,database" for i in (0, 2)]
     (listed / "positions.csv").write_text("\n".join(["path,lat,lon,traversal,role", *rows]))
-    _one_line_error(capsys, [*argv, "--images", str(listed)], "listed/IMG_0001.jpg: no position")
-    _one_line_error(capsys, [*argv, "--images", str(photos), "--k", "6"], "--k 6: at most 5")
-    _one_line_error(capsys, [*argv, "--images", str(photos), "--data", str(photos)], "not allowed")
+    one_line_error(capsys, [*argv, "--images", str(listed)], "listed/IMG_0001.jpg: no position")
+    one_line_error(capsys, [*argv, "--images", str(photos), "--k", "6"], "--k 6: at most 5")
+    one_line_error(capsys, [*argv, "--images", str(photos), "--data", str(photos)], "not allowed")

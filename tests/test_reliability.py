@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from conftest import one_line_error
 from PIL import Image
 
 from semloc.cli import main
@@ -59,16 +60,6 @@ class StepMarker(L.Callback):
 
 def _steps(path: Path) -> list[int]:
     return [int(s) for s in path.read_text().split()] if path.is_file() else []
-
-
-def _one_line_error(capsys, argv, *needles) -> str:
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("semloc: error:") and "Traceback" not in err
-    for needle in needles:
-        assert needle in err, err
-    return err
 
 
 # ------------------------------------------------------------------- signals
@@ -271,7 +262,7 @@ def test_index_build_replaces_only_an_index_folder(tmp_path, capsys):
     dataset.mkdir()
     (dataset / "manifest.csv").write_text("path,traversal\n")
     for target in (a_file, dataset):
-        _one_line_error(capsys, [*build, "--out", str(target)], str(target), "not an index folder")
+        one_line_error(capsys, [*build, "--out", str(target)], str(target), "not an index folder")
     assert a_file.read_text() == "keep me" and (dataset / "manifest.csv").is_file()
     index = tmp_path / "index"
     assert main([*build, "--out", str(index)]) == 0
@@ -283,11 +274,11 @@ def test_file_outputs_refuse_folders_and_unknown_suffixes(tmp_path, capsys):
     store = _store(tmp_path / "db")
     build_index(store).save(tmp_path / "index")
     search = ["index", "search", "--index", str(tmp_path / "index"), "--queries", str(store.path)]
-    _one_line_error(capsys, [*search, "--out", str(tmp_path)], str(tmp_path), "is a folder")
-    _one_line_error(capsys, [*search, "--out", str(tmp_path / "hits.txt")], "hits.txt", ".json")
+    one_line_error(capsys, [*search, "--out", str(tmp_path)], str(tmp_path), "is a folder")
+    one_line_error(capsys, [*search, "--out", str(tmp_path / "hits.txt")], "hits.txt", ".json")
     localize = ["localize", "--bundle", LOCALIZER, str(tmp_path / "query.png")]
-    _one_line_error(capsys, [*localize, "--viz", str(tmp_path)], str(tmp_path), "is a folder")
-    _one_line_error(capsys, [*localize, "--viz", str(tmp_path / "out.xyz")], "out.xyz", ".png")
+    one_line_error(capsys, [*localize, "--viz", str(tmp_path)], str(tmp_path), "is a folder")
+    one_line_error(capsys, [*localize, "--viz", str(tmp_path / "out.xyz")], "out.xyz", ".png")
 
 
 def test_concurrent_index_saves_all_succeed_and_leave_one_folder(tmp_path):
@@ -372,7 +363,7 @@ def test_numeric_options_out_of_range_are_parser_errors(
     capsys, monkeypatch, tmp_path, argv, option
 ):
     monkeypatch.chdir(tmp_path)  # the relative paths of ``argv``, were a command to run
-    err = _one_line_error(capsys, argv, f"argument {option}: expected")
+    err = one_line_error(capsys, argv, f"argument {option}: expected")
     assert repr(argv[-1]) in err
 
 
@@ -381,7 +372,7 @@ def test_data_split_refuses_a_bad_gap_and_keeps_the_manifest(synthtown_tiny, tmp
     data = tmp_path / "data"
     shutil.copytree(synthtown_tiny, data, ignore=shutil.ignore_patterns("source-city"))
     before = (data / "manifest.csv").read_bytes()
-    _one_line_error(capsys, ["data", "split", str(data), "--gap", gap], "--gap", repr(gap))
+    one_line_error(capsys, ["data", "split", str(data), "--gap", gap], "--gap", repr(gap))
     assert (data / "manifest.csv").read_bytes() == before
 
 
@@ -389,7 +380,7 @@ def test_pca_dim_above_the_descriptor_dimension_is_refused_before_fitting(
     pr_checkpoint, tmp_path, capsys
 ):
     argv = ["pca", "--ckpt", str(pr_checkpoint), "--dim", "4096", "--out", str(tmp_path / "p")]
-    _one_line_error(capsys, argv, "--dim 4096", "2048-d")
+    one_line_error(capsys, argv, "--dim 4096", "2048-d")
 
 
 # --------------------------------------------------------------- pixel cap
@@ -422,7 +413,7 @@ def test_images_above_the_pixel_cap_are_refused_from_the_header(tmp_path, side):
 
 def test_localize_refuses_a_decompression_bomb_in_one_line(tmp_path, capsys):
     path = _png_claiming(tmp_path / "bomb.png", 20_000, 20_000)
-    _one_line_error(capsys, ["localize", "--bundle", LOCALIZER, str(path)], str(path), "64 Mpx")
+    one_line_error(capsys, ["localize", "--bundle", LOCALIZER, str(path)], str(path), "64 Mpx")
 
 
 # ------------------------------------------------------- pipeline config ranges
@@ -458,7 +449,7 @@ def test_pipeline_with_a_bad_k_fails_before_the_first_stage(tmp_path, capsys):
     )
     out = tmp_path / "run"
     argv = ["pipeline", "--config", str(variant), "--out", str(out)]
-    _one_line_error(capsys, argv, "evaluation.k: expected an integer >= 1, got -1")
+    one_line_error(capsys, argv, "evaluation.k: expected an integer >= 1, got -1")
     assert not (out / "data").exists()
 
 
@@ -549,7 +540,7 @@ def test_a_bad_training_section_stops_the_pipeline_before_its_first_stage(
     variant = tmp_path / "variant.yaml"
     variant.write_text(yaml.safe_dump({"base": str(PIPELINE), "netvlad": {"ld": section}}))
     out = tmp_path / "run"
-    _one_line_error(capsys, ["pipeline", "--config", str(variant), "--out", str(out)], *needles)
+    one_line_error(capsys, ["pipeline", "--config", str(variant), "--out", str(out)], *needles)
     assert not (out / "data").exists()
 
 
@@ -601,7 +592,7 @@ def test_index_build_on_a_full_disk_is_one_line_and_keeps_the_old_index(
         return open(path, *args, **kwargs)
 
     monkeypatch.setattr(index_module, "open", index_file_does_not_fit, raising=False)
-    _one_line_error(capsys, build, f"{index}: no space left on device (")
+    one_line_error(capsys, build, f"{index}: no space left on device (")
     assert {p.name: p.read_bytes() for p in index.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["db.json", "db.npy", "index"]
 
@@ -610,7 +601,7 @@ def test_synthtown_generation_on_a_full_disk_is_one_line(tmp_path, capsys, monke
     monkeypatch.setattr(Image.Image, "save", _disk_full)
     out = tmp_path / "st"
     argv = ["data", "synthtown", "--preset", "tiny", "--out", str(out)]
-    _one_line_error(capsys, argv, ".png: no space left on device")
+    one_line_error(capsys, argv, ".png: no space left on device")
 
 
 def test_an_output_folder_on_a_full_disk_is_named_with_its_free_space(
@@ -619,7 +610,7 @@ def test_an_output_folder_on_a_full_disk_is_named_with_its_free_space(
     monkeypatch.setattr(Path, "write_bytes", _disk_full)  # the folder's write probe
     out = tmp_path / "st"
     argv = ["data", "synthtown", "--preset", "tiny", "--out", str(out)]
-    _one_line_error(capsys, argv, f"{out}: no space left on device (", "MB free in")
+    one_line_error(capsys, argv, f"{out}: no space left on device (", "MB free in")
 
 
 # ------------------------------------------------------- files that are not what they say
@@ -634,7 +625,7 @@ def test_a_corrupt_positives_file_is_one_line(synthtown_tiny, tmp_path, capsys, 
     folder = tmp_path / "copy"
     shutil.copytree(synthtown_tiny, folder)
     (folder / "positives.json").write_text(text)
-    _one_line_error(capsys, ["data", "info", str(folder)], needle)
+    one_line_error(capsys, ["data", "info", str(folder)], needle)
 
 
 @pytest.mark.parametrize("content", [b"not a checkpoint\n", b"pickle"])
@@ -651,5 +642,5 @@ def test_pca_export_and_extract_refuse_a_file_that_is_no_checkpoint(
         ["export", "--ckpt", str(fake)],
         ["extract", "--ckpt", str(fake), "--data", str(synthtown_tiny)],
     ):
-        _one_line_error(capsys, [*argv, "--out", str(tmp_path / "out")], str(fake), "checkpoint")
+        one_line_error(capsys, [*argv, "--out", str(tmp_path / "out")], str(fake), "checkpoint")
     assert not (tmp_path / "out").exists()

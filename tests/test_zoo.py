@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import one_line_error
 from PIL import Image
 
 from semloc.cli import main
@@ -24,7 +25,8 @@ from semloc.zoo.bundle import bundle_digest, read_yaml, write_checksums
 from semloc.zoo.card_metrics import evaluate_model
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, fetch, find_card, home_dir, list_cards
 from semloc.zoo.export import export_checkpoint, export_network
-from semloc.zoo.localizer import Localizer, export_localizer
+from semloc.zoo.localizer import Localizer
+from semloc.zoo.localizer_export import export_localizer
 from semloc.zoo.map_rows import MapRows
 from semloc.zoo.model import input_shape, load
 from semloc.zoo.onnx_export import onnx_available
@@ -52,15 +54,6 @@ def tiny_checkpoint(synthtown_tiny, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def images(synthtown_tiny) -> list[Path]:
     return sorted((synthtown_tiny / "overcast" / "rgb").glob("*.png"))[:3]
-
-
-def _one_line_error(capsys, argv, *needles) -> str:
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for needle in needles:
-        assert needle in err, err
-    return err
 
 
 def _copy(bundle: Path, tmp_path: Path) -> Path:
@@ -172,7 +165,7 @@ def test_one_changed_byte_of_the_weights_is_refused(capsys, tmp_path):
     data[len(data) // 2] ^= 0x01
     weights.write_bytes(bytes(data))
     argv = ["localize", "--bundle", str(bundle), str(OVERCAST)]
-    _one_line_error(capsys, argv, str(weights), "checksum")
+    one_line_error(capsys, argv, str(weights), "checksum")
     with pytest.raises(SemlocInputError, match="weights.safetensors: checksum mismatch"):
         load(bundle / "models" / "ld")
 
@@ -383,7 +376,7 @@ def test_a_path_cards_bundle_comes_from_semloc_home_when_not_beside_the_card(
     monkeypatch.setenv("SEMLOC_ZOO", str(cards))
     placed = home / "zoo" / TINY
     needles = (f"{placed}/ ($SEMLOC_HOME/zoo/{TINY}/)", f"zoo/bundles/{TINY}")
-    _one_line_error(capsys, ["zoo", "fetch", TINY], *needles)
+    one_line_error(capsys, ["zoo", "fetch", TINY], *needles)
     with pytest.raises(SemlocInputError, match=re.escape(needles[0])):
         load(TINY)
     shutil.copytree(checkout.path_folder, placed)
@@ -456,7 +449,7 @@ def test_fetch_of_a_url_fails_offline_with_one_line(capsys, tmp_path, monkeypatc
     start = time.perf_counter()
     argv = ["zoo", "fetch", "big", "--zoo", str(zoo), "--timeout", "3"]
     needles = ("https://example.invalid/big.tar.gz", "download failed", str(tmp_path / "home"))
-    _one_line_error(capsys, argv, *needles)
+    one_line_error(capsys, argv, *needles)
     assert time.perf_counter() - start < 15
     with pytest.raises(SemlocInputError, match="semloc zoo fetch big"):
         load("big", zoo=zoo)

@@ -12,7 +12,7 @@ as correct. Nothing downstream knows the source format.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -290,6 +290,14 @@ class GeoImageTable:
     def column(self, name: str) -> np.ndarray:
         """The values of column ``name`` as an array, in row order."""
         return self.df[name].to_numpy()
+
+    def row(self, i: int) -> dict[str, Any]:
+        """The values of row ``i`` (in row order) by column name."""
+        return self.df.iloc[i].to_dict()
+
+    def records(self) -> Iterator[Any]:
+        """Every row as a named tuple (``row.path``, ``row.lat``, ...), in row order."""
+        return self.df.itertuples(index=False)
 
     def paths(self, column: str = "path") -> list[str]:
         """The values of a path column as stored (relative or absolute), in row order."""

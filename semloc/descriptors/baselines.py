@@ -7,8 +7,8 @@ the upper bound of the hand-crafted SD-VL: what it scores with a perfect segment
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,7 +53,7 @@ def describe_table(table: GeoImageTable, method: str, progress: bool = True) -> 
     from rich.progress import track
 
     fn = BASELINES[method]
-    rows = table.df.itertuples(index=False)
+    rows: Iterable[Any] = table.records()
     if progress:
         rows = track(
             rows,

@@ -1,6 +1,6 @@
 """What ``semloc evaluate`` describes its methods with: a zoo card or bundle, a
 ``SEGMENTER+SD`` pair, or a PlaceRecognitionModule checkpoint, each as a
-:data:`~semloc.retrieval.evaluation.TableDescriber` (a table of images -> one descriptor
+:data:`~semloc.retrieval.scoring.TableDescriber` (a table of images -> one descriptor
 per row). Everything is loaded (and so checked) here, before any output is written."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.retrieval.evaluation import TableDescriber
+from semloc.retrieval.scoring import TableDescriber
 from semloc.zoo.model import ZooModel, load
 from semloc.zoo.preprocess import image_chunks
 from semloc.zoo.semantic import BATCH_SIZE, describe_semantic
@@ -23,7 +23,7 @@ from semloc.zoo.semantic import BATCH_SIZE, describe_semantic
 def zoo_describers(
     names: Sequence[str], segmenter: str | os.PathLike | None = None
 ) -> dict[str, TableDescriber]:
-    """A :data:`~semloc.retrieval.evaluation.TableDescriber` per zoo card or bundle folder
+    """A :data:`~semloc.retrieval.scoring.TableDescriber` per zoo card or bundle folder
     of ``names``, for ``semloc evaluate``: an RGB model (LD-VL, or a segmentation bundle's
     Eq. 3.1 descriptor) describes the table's photographs; an SD model describes the
     colour-coded masks that a segmenter predicts for them: the one a name
@@ -67,7 +67,7 @@ def _segmenter_and_model(name: str) -> tuple[ZooModel | None, str]:
 def checkpoint_describers(
     checkpoints: Sequence[str | os.PathLike], segmenter: str | os.PathLike | None = None
 ) -> dict[str, TableDescriber]:
-    """A :data:`~semloc.retrieval.evaluation.TableDescriber` per PlaceRecognitionModule
+    """A :data:`~semloc.retrieval.scoring.TableDescriber` per PlaceRecognitionModule
     checkpoint, for ``semloc evaluate``. Without ``segmenter`` each describes its images as
     in training (:func:`~semloc.tasks.extract.checkpoint_describer`; an SD checkpoint reads
     the rows' label maps). With one, an SD checkpoint describes the colour-coded masks the

@@ -24,9 +24,9 @@ import numpy as np
 
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.retrieval.evaluation import TableDescriber, rank_methods
 from semloc.retrieval.list_fusion.adaptive import HYBRID_RULES
 from semloc.retrieval.list_fusion.choice import choose_hybrid
+from semloc.retrieval.scoring import TableDescriber, rank_methods
 from semloc.retrieval.search import SearchResult
 
 FUSED_K = 10  # candidates of each list fused (the thesis's k)

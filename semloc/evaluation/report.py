@@ -34,7 +34,7 @@ from semloc.reporting.pipeline_report import (
 from semloc.reporting.report import write_report
 from semloc.reporting.spread import paired_bootstrap_ci
 from semloc.reporting.w_ablation import w_ablation_plots
-from semloc.retrieval.evaluation import TableDescriber, rank_methods, score_methods
+from semloc.retrieval.scoring import TableDescriber, rank_methods, score_methods
 
 RADIUS_M = 25.0
 OVER = "best other"

@@ -18,10 +18,10 @@ import torch
 from semloc.data.descriptor_data import ConcatenatedDescriptors
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.baselines import describe_table
-from semloc.retrieval.evaluation import MAX_N
 from semloc.retrieval.index import build_index
 from semloc.retrieval.keypoints import keypoint_search
 from semloc.retrieval.method_registry import METHODS, SINGLE_METHODS
+from semloc.retrieval.scoring import MAX_N
 from semloc.retrieval.search import SearchResult
 
 

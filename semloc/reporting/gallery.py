@@ -71,12 +71,12 @@ def plot_gallery(
     fig.suptitle(title if len(picks) else f"{title}: no such query")
     positioned = queries.has_positions and database.has_positions
     for row, q in enumerate(picks):
-        qrow = queries.df.iloc[q]
+        qrow = queries.row(q)
         label = f"query {qrow['traversal']} #{qrow['frame']}"
         _panel(axes[row, 0], load_rgb(queries.resolve(qrow["path"])), label, None)
         for col, name in enumerate(names, start=1):
             d = int(ranked[name][q, 0])
-            drow = database.df.iloc[d]
+            drow = database.row(d)
             text = name
             if positioned:
                 metres = haversine(qrow["lat"], qrow["lon"], drow["lat"], drow["lon"])

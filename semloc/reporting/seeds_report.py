@@ -60,17 +60,14 @@ def _variant_means(reports: Mapping[str, Mapping], variants: list[int]) -> list[
     return out
 
 
-def write_runs_report(
-    cfg: Mapping,
-    per_run: Mapping[str, Mapping[str, Mapping]],
-    out: Path,
-    variants: list[int] | None = None,
-) -> Path:
-    """Write ``out/report.{json,md}`` from several runs of the per-seed stages
-    (``{run folder: {stage: outputs}}``, each run's own report in ``out/<run folder>/``:
-    ``seed-<s>``, or ``variant-<v>[/seed-<s>]`` with split ``variants``); returns the path
-    of ``report.md``. Every number is mean ± std over all runs; with variants,
-    ``report.json`` also has ``variants: [{"variant", "runs", "methods", ...}]``."""
+def runs_report(
+    cfg: Mapping, per_run: Mapping[str, Mapping[str, Mapping]], variants: list[int] | None = None
+) -> dict:
+    """The ``report.json`` of several runs of the per-seed stages (``{run folder: {stage:
+    outputs}}``, each run's own report in ``<out>/<run folder>/``: ``seed-<s>``, or
+    ``variant-<v>[/seed-<s>]`` with split ``variants``). Every number is mean ± std over
+    all runs; the gains' intervals come from every run's test queries. With variants it
+    also has ``variants: [{"variant", "runs", "methods", ...}]``."""
     labels, seeds = list(per_run), list(cfg["seeds"])
     reports = {
         label: json.loads((Path(o["report"]["report"]).parent / "report.json").read_text())
@@ -114,7 +111,12 @@ def write_runs_report(
     }
     if variants is not None:
         report["variants"] = _variant_means(reports, variants)
-    write_json_atomic(out / "report.json", report)
+    return report
+
+
+def runs_markdown(report: Mapping, variants: list[int] | None = None) -> str:
+    """The ``report.md`` of :func:`runs_report`'s ``report``."""
+    labels, hybrids = report["runs"], report["hybrids"]
     what = f"{len(labels)} runs" + (f" (split variants {variants})" if variants else "")
     lines = [
         f"# semloc pipeline report, {what}",
@@ -136,16 +138,33 @@ def write_runs_report(
         "",
         "## All test queries",
         "",
-        *_table(summary["methods"]),
+        *_table(report["methods"]),
     ]
     for entry in report.get("variants", []):
         lines += ["", f"## Split variant {entry['variant']} (all its test queries)", ""]
         lines += _table(entry["methods"])
-    for cond, entry in summary["per_condition"].items():
+    for cond, entry in report["per_condition"].items():
         lines += ["", f"## {cond}", "", *_table(entry["methods"])]
-    lines += ["", gains_markdown(gains, "Gains of the hybrids (points, mean over runs)"), ""]
+    lines += [
+        "",
+        gains_markdown(report["gains"], "Gains of the hybrids (points, mean over runs)"),
+        "",
+    ]
     lines += ["## Per-run reports", ""]
     lines += [f"- {label}: [{p}]({p})" for label, p in report["per_run_reports"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_runs_report(
+    cfg: Mapping,
+    per_run: Mapping[str, Mapping[str, Mapping]],
+    out: Path,
+    variants: list[int] | None = None,
+) -> Path:
+    """Write ``out/report.{json,md}`` of several runs (:func:`runs_report`); returns the
+    path of ``report.md``."""
+    report = runs_report(cfg, per_run, variants)
+    write_json_atomic(out / "report.json", report)
     md = out / "report.md"
-    write_text_atomic(md, "\n".join(lines) + "\n")
+    write_text_atomic(md, runs_markdown(report, variants))
     return md

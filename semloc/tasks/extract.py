@@ -42,7 +42,7 @@ from semloc.descriptors.shards import SHARD_KEY, Shard
 from semloc.errors import require_file
 from semloc.models.checkpoint import read_checkpoint
 from semloc.models.inference import Precision, batch_runner, inference_mode, inference_network
-from semloc.retrieval.evaluation import TableDescriber
+from semloc.retrieval.scoring import TableDescriber
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
 DATAMODULE_KEY = "datamodule_hyper_parameters"
@@ -254,7 +254,7 @@ def extract_store(
 
 
 def checkpoint_describer(checkpoint: str | Path, precision: Precision = "fp32") -> TableDescriber:
-    """A :data:`~semloc.retrieval.evaluation.TableDescriber` of a trained
+    """A :data:`~semloc.retrieval.scoring.TableDescriber` of a trained
     PlaceRecognitionModule checkpoint, for ``semloc evaluate``: each table's images are
     built as in training (the checkpoint's modality and image size, through
     :class:`GeoDataModule`; an SD checkpoint reads the rows' ``label_path`` masks) and

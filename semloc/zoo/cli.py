@@ -19,7 +19,7 @@ VIZ_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")  # what matplotlib's Ag
 
 def _cmd_export(args: argparse.Namespace) -> None:
     if args.localizer:
-        from semloc.zoo.localizer import export_localizer
+        from semloc.zoo.localizer_export import export_localizer
 
         missing = [f"--{n}" for n in ("segmentation", "ld", "sd", "data") if not getattr(args, n)]
         if missing:

@@ -1,4 +1,5 @@
 """The online localizer: a query image -> where it was taken, from a localizer bundle.
+(Writing such a bundle is :mod:`semloc.zoo.localizer_export`.)
 
 The full online path of the thesis (Fig. 3.1): segment the query (DeepLabV3+), describe
 it twice (LD: NetVLAD on the photograph; SD: NetVLAD on the colour-coded segmentation),
@@ -35,18 +36,14 @@ Layout of a localizer bundle (written atomically)::
 from __future__ import annotations
 
 import os
-import shutil
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from PIL import Image
 from torch import Tensor
 
-from semloc import __version__
-from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter
 from semloc.data.images import load_rgb
 from semloc.errors import (
     IMAGE_SIDES,
@@ -60,17 +57,15 @@ from semloc.errors import (
     number,
     one_of,
 )
-from semloc.io import write_json_atomic, write_with_atomic
-from semloc.retrieval.index import DescriptorIndex, build_index
-from semloc.retrieval.list_fusion.adaptive import AdaptiveFusion, fit_adaptive
-from semloc.retrieval.list_fusion.rules import fuse, select_w
+from semloc.retrieval.index import DescriptorIndex
+from semloc.retrieval.list_fusion.adaptive import AdaptiveFusion
+from semloc.retrieval.list_fusion.rules import fuse
 from semloc.retrieval.method_registry import LOCALIZER_LISTS, localizer_fused_name
-from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import SearchResult
-from semloc.zoo.bundle import read_yaml, verify_bundle, write_yaml, writing_bundle
+from semloc.zoo.bundle import read_yaml, verify_bundle
 from semloc.zoo.cards import resolve_bundle
 from semloc.zoo.map_rows import MapRows
-from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
+from semloc.zoo.model import SegmentationModel, ZooModel, load_model_bundle
 from semloc.zoo.preprocess import ImageInput, image_arrays, image_chunks
 from semloc.zoo.semantic import BATCH_SIZE, describe_semantic_batch
 
@@ -219,7 +214,7 @@ class Localizer:
         self.models, self.indexes, self.map_rows = models, indexes, map_rows
         self.reference = reference
         self.k = int(spec["fusion"]["k"])
-        self.adaptive = _adaptive_rule(spec["fusion"], str(folder / LOCALIZER_FILE))
+        self.adaptive = adaptive_rule(spec["fusion"], str(folder / LOCALIZER_FILE))
         self._thumbnails: np.ndarray | None = None
 
     # ------------------------------------------------------------------ loading
@@ -259,7 +254,7 @@ class Localizer:
                 raise SemlocInputError(f"{where}: the {method} index rows are not the map's rows")
         reference = None
         if spec["fusion"]["method"] == "decision":
-            reference = _read_reference(_inside(folder, spec["fusion"]["reference"], where))
+            reference = read_reference(_inside(folder, spec["fusion"]["reference"], where))
         return cls(folder, spec, models, indexes, rows, reference)
 
     @property
@@ -357,7 +352,7 @@ class Localizer:
         return self._thumbnails[r * h : (r + 1) * h, c * w : (c + 1) * w]
 
 
-def _adaptive_rule(fusion: dict[str, Any], where: str) -> AdaptiveFusion | None:
+def adaptive_rule(fusion: dict[str, Any], where: str) -> AdaptiveFusion | None:
     """The query-adaptive model of a decision-level bundle whose ``rule`` is ``adaptive``
     (validated shapes and values), None for Eq. 3.6 and feature-level fusion."""
     rule = fusion.get("rule", "eq3.6")
@@ -368,7 +363,9 @@ def _adaptive_rule(fusion: dict[str, Any], where: str) -> AdaptiveFusion | None:
     return AdaptiveFusion.from_dict(fusion.get("adaptive") or {}, where=f"{where}: fusion.adaptive")
 
 
-def _read_reference(path: Path) -> dict[str, SearchResult]:
+def read_reference(path: Path) -> dict[str, SearchResult]:
+    """The reference population of a decision-level bundle (the LD and SD top-``K`` lists
+    Eq. 3.6 normalises a query's distances with), or a one-line error naming ``path``."""
     try:
         with np.load(path, allow_pickle=False) as arrays:
             return {
@@ -376,212 +373,3 @@ def _read_reference(path: Path) -> dict[str, SearchResult]:
             }
     except (OSError, ValueError, KeyError) as exc:
         raise SemlocInputError(f"{path}: unreadable fusion reference ({exc})") from None
-
-
-# -------------------------------------------------------------------------- building
-def _describe_table(models: dict[str, ZooModel], table: GeoImageTable) -> dict[str, np.ndarray]:
-    """Descriptors of every row of ``table`` (images read from its folder), batch by batch."""
-    paths = [table.resolve(p) for p in table.paths()]
-    return describe_queries(
-        models["segmentation"], models["ld"], models["sd"], paths, models.get("fusion")
-    )
-
-
-def map_store_meta(model: ZooModel, table: GeoImageTable) -> dict[str, Any]:
-    """The sidecar fields of a store of ``model``'s descriptors of ``table``'s rows: what
-    :class:`Localizer.load` checks an index against (model name and weights hash)."""
-    return {
-        "model_id": model.name,
-        "model_hash": model.weights_sha256,
-        "modality": model.modality,
-        "traversal": table.traversals,
-        "paths": table.paths(),
-        "normalisation": model.spec["descriptor"].get("normalisation", "none"),
-    }
-
-
-def _write_map(
-    tmp: Path, models: dict[str, ZooModel], table: GeoImageTable, descriptors: dict[str, np.ndarray]
-) -> dict[str, str]:
-    """Stores and flat indexes of the map descriptors; returns ``method -> index folder``."""
-    indexes = {}
-    for name, vectors in descriptors.items():
-        meta = map_store_meta(models["fusion" if name == "fused" else name], table)
-        with DescriptorStoreWriter(tmp / "map" / name, len(vectors), vectors.shape[1], meta) as w:
-            w.write(vectors)
-        build_index(DescriptorStore.open(tmp / "map" / name)).save(tmp / "map" / f"{name}-index")
-        indexes[name] = f"map/{name}-index"
-    return indexes
-
-
-def _write_thumbnails(table: GeoImageTable, target: Path, height: int) -> list[int]:
-    """A JPEG atlas of the map images, ``THUMB_COLUMNS`` per row; returns the (h, w) size."""
-    first = load_rgb(table.resolve(table.paths()[0]))
-    size = (height, max(1, round(height * first.shape[1] / first.shape[0])))
-    rows = -(-len(table) // THUMB_COLUMNS)
-    atlas = Image.new("RGB", (size[1] * THUMB_COLUMNS, size[0] * rows))
-    for i, path in enumerate(table.paths()):
-        thumb = Image.fromarray(load_rgb(table.resolve(path))).resize(
-            size[::-1], Image.Resampling.BILINEAR
-        )
-        r, c = divmod(i, THUMB_COLUMNS)
-        atlas.paste(thumb, (c * size[1], r * size[0]))
-    write_with_atomic(target, lambda p: atlas.save(p, quality=85))
-    return list(size)
-
-
-def write_prior_map(
-    tmp: Path,
-    models: dict[str, ZooModel],
-    database: GeoImageTable,
-    descriptors: dict[str, np.ndarray],
-    thumbnail_height: int,
-) -> dict[str, Any]:
-    """The prior map part of a bundle being written in ``tmp``: the model bundles copied to
-    ``models/<role>/``, the map's descriptor stores, flat indexes, manifest and thumbnails;
-    returns the ``map`` section of ``localizer.yaml``."""
-    for role, model in models.items():
-        shutil.copytree(model.path, tmp / "models" / role)
-    indexes = _write_map(tmp, models, database, descriptors)
-    database.save(tmp / "map" / "manifest.csv")
-    thumb_size = _write_thumbnails(database, tmp / "map" / "thumbnails.jpg", thumbnail_height)
-    return {
-        "table": "map/manifest.csv",
-        "traversals": database.traversals,
-        "count": len(database),
-        "indexes": indexes,
-        "thumbnails": {"file": "map/thumbnails.jpg", "size": thumb_size},
-    }
-
-
-def localizer_spec(
-    name: str,
-    models: dict[str, ZooModel],
-    fusion: dict[str, Any],
-    map_section: dict[str, Any],
-    source: dict[str, Any],
-) -> dict[str, Any]:
-    """The ``localizer.yaml`` of a bundle whose models lie in ``models/<role>/``."""
-    return {
-        "format": LOCALIZER_FORMAT,
-        "name": name,
-        "models": {role: f"models/{role}" for role in models},
-        "fusion": fusion,
-        "map": map_section,
-        "source": source,
-        "created_with": f"semloc {__version__}",
-    }
-
-
-def decision_fusion(w: float, k: int, reference_queries: str) -> dict[str, Any]:
-    """The ``fusion`` section of an Eq. 3.6 bundle whose reference population (the top-``k``
-    lists of ``reference_queries``, described in words) is in :data:`REFERENCE_FILE`."""
-    return {
-        "method": "decision",
-        "w": float(w),
-        "k": k,
-        "reference": REFERENCE_FILE,
-        "reference_queries": reference_queries,
-    }
-
-
-def save_reference(tmp: Path, found: dict[str, SearchResult]) -> None:
-    """Write the reference population (the LD and SD top-``K`` lists) of a bundle in ``tmp``."""
-    parts = ("indices", "distances")
-    arrays = {f"{m}_{part}": getattr(found[m], part) for m in METHODS for part in parts}
-    np.savez(tmp / REFERENCE_FILE, **arrays)
-
-
-def bundle_localizer(
-    tmp: Path, spec: dict[str, Any], models: dict[str, ZooModel], database: GeoImageTable
-) -> Localizer:
-    """A :class:`Localizer` over the bundle being written in ``tmp`` (its indexes loaded
-    back), without a reference population yet."""
-    indexes = {m: DescriptorIndex.load(tmp / rel) for m, rel in spec["map"]["indexes"].items()}
-    return Localizer(tmp, spec, models, indexes, MapRows.of(database), None)
-
-
-def _test_metrics(
-    localizer: Localizer, queries: GeoImageTable, descriptors: dict[str, np.ndarray]
-) -> dict[str, Any]:
-    """Recall@1/5/10 and top-1 recall@25 m of every method, overall and per condition."""
-    metrics = {}
-    ns = [n for n in (1, 5, 10) if n <= localizer.k]
-    for name, result in localizer.search(descriptors).items():
-        scores = evaluate(result.indices, queries, localizer.table, ns=ns, ds=(DEFAULT_RADIUS_M,))
-        metrics[name] = {
-            "recall@N": scores["recall@N"],
-            "top1_recall@25m": scores["top1_recall@D"][DEFAULT_RADIUS_M],
-            "per_condition": {c: v["recall@N"] for c, v in scores["per_condition"].items()},
-        }
-    return metrics
-
-
-def export_localizer(
-    segmentation: str | os.PathLike,
-    ld: str | os.PathLike,
-    sd: str | os.PathLike,
-    data: str | os.PathLike,
-    out: str | os.PathLike,
-    *,
-    traversals: Sequence[str] | None = None,
-    w: float | None = None,
-    fusion_model: str | os.PathLike | None = None,
-    rule: str = "eq3.6",
-    k: int = 10,
-    name: str | None = None,
-    thumbnail_height: int = 48,
-) -> Path:
-    """Bundle a localizer: three model bundles (paths or card names) + the prior map of ``data``.
-
-    The map is every database image of ``data`` (or of ``traversals``), described by the
-    online path itself, so that map and query descriptors always agree. The geographic
-    split of the LD model's training (its ``training.yaml``) gives the validation queries,
-    on which ``W`` is chosen (:func:`semloc.retrieval.list_fusion.rules.select_w`) unless
-    given, and whose top-``k`` lists become the fusion reference; the test queries are scored for
-    ``metrics.json``. ``rule="adaptive"`` fits the query-adaptive weight model
-    (:func:`semloc.retrieval.list_fusion.adaptive.fit_adaptive`) on the same validation
-    lists instead.
-    ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``) switches to
-    feature-level fusion.
-    """
-    if rule not in ("eq3.6", "adaptive"):
-        raise SemlocInputError(f"fusion rule must be eq3.6 or adaptive, got {rule!r}")
-    from semloc.zoo.card_metrics import datamodule_for
-
-    models = {"segmentation": load(segmentation), "ld": load(ld), "sd": load(sd)}
-    if fusion_model is not None:
-        models["fusion"] = load(fusion_model)
-    if not isinstance(models["segmentation"], SegmentationModel):
-        raise SemlocInputError(f"{segmentation}: not a segmentation bundle")
-    datamodule = datamodule_for(models["ld"], data)
-    table = datamodule.load_table()
-    database = table.select(role="database", traversal=traversals)
-    val, test = (table.select(role="query", split=s) for s in ("val", "test"))
-    out = Path(out)
-    with writing_bundle(out) as tmp:
-        map_section = write_prior_map(
-            tmp, models, database, _describe_table(models, database), thumbnail_height
-        )
-        source = {"data": str(data), "split": "as the LD model's training"}
-        fusion = {"method": "feature", "k": k}
-        spec = localizer_spec(name or out.name, models, fusion, map_section, source)
-        localizer = bundle_localizer(tmp, spec, models, database)
-        if fusion_model is None:
-            val_found = localizer.search(_describe_table(models, val))
-            adaptive = None
-            if rule == "adaptive":
-                weights, _ = fit_adaptive(val_found["sd"], val_found["ld"], val, database)
-                w, adaptive = weights.fixed_w, weights.to_dict()
-            elif w is None:
-                w, _ = select_w(val_found["sd"], val_found["ld"], val, database)
-            save_reference(tmp, val_found)
-            spec["fusion"] = decision_fusion(w, k, f"{len(val)} validation queries")
-            if adaptive is not None:
-                spec["fusion"] |= {"rule": "adaptive", "adaptive": adaptive}
-            localizer.adaptive = _adaptive_rule(spec["fusion"], str(tmp / LOCALIZER_FILE))
-            localizer.reference = _read_reference(tmp / REFERENCE_FILE)
-        metrics = _test_metrics(localizer, test, _describe_table(models, test))
-        write_json_atomic(tmp / METRICS_FILE, {"split": "test", "queries": len(test), **metrics})
-        write_yaml(tmp / LOCALIZER_FILE, spec)
-    return out

@@ -1,6 +1,6 @@
 """``semloc map build``: a localizer bundle from a user's own geo-tagged images, no training.
 
-:func:`~semloc.zoo.localizer.export_localizer` needs a dataset with validation queries (to
+:func:`~semloc.zoo.localizer_export.export_localizer` needs a dataset with validation queries (to
 choose ``W``) and test queries (to score the bundle). A folder of geo-tagged photographs has
 neither; :func:`build_map` makes a normal localizer bundle from the photographs alone (the
 layout of :mod:`semloc.zoo.localizer`, which :meth:`Localizer.load` and ``semloc localize``
@@ -78,13 +78,10 @@ from semloc.retrieval.search import SearchResult
 from semloc.signals import Interrupted, handling_stop_signals
 from semloc.zoo.bundle import SUMS_FILE, check_bundle_target, plain, write_yaml, writing_bundle
 from semloc.zoo.export import export_network
-from semloc.zoo.localizer import (
-    LOCALIZER_FILE,
-    METHODS,
-    METRICS_FILE,
+from semloc.zoo.localizer import LOCALIZER_FILE, METHODS, METRICS_FILE, describe_queries
+from semloc.zoo.localizer_export import (
     bundle_localizer,
     decision_fusion,
-    describe_queries,
     localizer_spec,
     map_store_meta,
     save_reference,
