@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.semloc-installed
 export HF_HUB_OFFLINE ?= 1
 
-.PHONY: demo test lint typecheck format bench clean-demo
+.PHONY: demo test test-fast lint typecheck format bench clean-demo
 
 # -c constraints.txt: install the measured versions (pyproject.toml only gives ranges)
 $(STAMP): pyproject.toml constraints.txt
@@ -22,6 +22,10 @@ demo: $(STAMP)
 
 test: $(STAMP) lint typecheck
 	$(BIN)/pytest -q
+
+# the edit loop: every test but those marked slow (fits, pipeline runs); CI runs them all
+test-fast: $(STAMP)
+	$(BIN)/pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check semloc tests scripts hubconf.py
