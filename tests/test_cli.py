@@ -15,10 +15,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("tiny")
-    assert main(["data", "synthtown", "--preset", "tiny", "--out", str(out), "--seed", "0"]) == 0
-    return out
+def tiny(synthtown_tiny) -> Path:
+    """SynthTown `tiny`, seed 0, shared by the session: read-only (copy it to change it)."""
+    return synthtown_tiny
 
 
 def _tree_hashes(root: Path) -> dict[str, str]:
@@ -29,7 +28,9 @@ def _tree_hashes(root: Path) -> dict[str, str]:
     }
 
 
+@pytest.mark.slow
 def test_synthtown_is_byte_identical_across_runs(tiny, tmp_path):
+    """The command line writes, byte for byte, what the session's library call wrote."""
     again = tmp_path / "again"
     assert main(["data", "synthtown", "--preset", "tiny", "--out", str(again), "--seed", "0"]) == 0
     first, second = _tree_hashes(tiny), _tree_hashes(again)
@@ -162,6 +163,7 @@ def test_localize_imports_no_training_or_plotting_library():
     assert _imported_after(run, unused) == []
 
 
+@pytest.mark.slow
 def test_evaluate_reports_each_difference_with_its_paired_interval(tiny, tmp_path):
     out = tmp_path / "r"
     argv = ["evaluate", "--data", str(tiny), "--methods", "thumbnail", "sd_handcrafted_gt"]
@@ -204,6 +206,7 @@ def test_evaluate_reads_any_format_and_scores_explicit_positives(tmp_path):
     assert main([*argv, "--format", "nonsense"]) == 2
 
 
+@pytest.mark.slow
 def test_evaluate_scores_zoo_models_as_the_library_describes_them(tiny, tmp_path, capsys):
     from semloc.data.readers import read_dataset
     from semloc.retrieval.metrics import evaluate
@@ -235,6 +238,7 @@ def test_evaluate_scores_zoo_models_as_the_library_describes_them(tiny, tmp_path
     assert "give --segmenter CARD|BUNDLE" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_evaluate_fuses_the_ld_and_the_segmenter_plus_sd_method_given(tiny, tmp_path, capsys):
     ld, seg_sd = "netvlad-ld-synthtown-tiny", "deeplab-synthtown-small+netvlad-sd-synthtown-small"
     argv = ["evaluate", "--data", str(tiny), "--split", "test", "--methods", ld]

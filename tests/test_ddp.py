@@ -35,6 +35,8 @@ from semloc.reporting.tensorboard import logged_scalars
 from semloc.training import distributed
 from semloc.training.mining import HardNegativeMiner
 
+pytestmark = pytest.mark.slow  # every test here starts processes that train
+
 REPO = Path(__file__).resolve().parents[1]
 NETVLAD_CONFIG = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
 SEGMENTATION_CONFIG = REPO / "configs" / "segmentation" / "synthtown_source.yaml"

@@ -183,6 +183,7 @@ def _recall_before_and_after_fit(
     return before, _val_recall(trainer, module, dm)
 
 
+@pytest.mark.slow
 def test_compact_fusion_learns_to_ignore_the_nuisance(route):
     L.seed_everything(0)
     dm = _datamodule(*route)

@@ -82,6 +82,7 @@ def _report(out):
     return json.loads((out / "report.json").read_text())
 
 
+@pytest.mark.slow
 def test_evaluate_chooses_w_on_the_val_split_and_scores_the_test_split(tiny, tmp_path):
     out = tmp_path / "r"
     argv = ["evaluate", "--data", str(tiny), "--methods", "thumbnail", "--split", "test"]
@@ -105,6 +106,7 @@ def test_evaluate_chooses_w_on_the_val_split_and_scores_the_test_split(tiny, tmp
     assert (out / "w_ablation_0.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_without_a_val_split_w_is_chosen_on_a_seeded_half_and_the_other_half_scored(tiny, tmp_path):
     runs = []
     for seed, folder in ((0, "a"), (0, "b"), (1, "c")):
@@ -143,6 +145,7 @@ def test_bad_hybrid_options_are_one_line_errors(tiny, tmp_path, capsys, extra, n
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_an_sd_checkpoint_with_a_segmenter_describes_its_masks_as_the_zoo_does(
     tiny, tmp_path, save_untrained_checkpoint
 ):

@@ -201,6 +201,7 @@ def quick_run(tmp_path_factory) -> tuple[Path, dict]:
     return out, records
 
 
+@pytest.mark.slow
 def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
     out, records = quick_run
     assert list(records) == list(STAGE_NAMES)
@@ -231,6 +232,7 @@ def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
     assert "hybrid_dl_fails_ld_netvlad_succeeds.png" in galleries
 
 
+@pytest.mark.slow
 def test_report_numbers_are_the_saved_lists_scored(quick_run):
     out, _ = quick_run
     database, queries = GeoImageTable.load(out / "masks" / "predicted").database_and_queries("test")
@@ -249,38 +251,56 @@ def test_report_numbers_are_the_saved_lists_scored(quick_run):
     assert np.all(np.diff(ranked["hybrid_dl"].distances, axis=1) >= 0)
 
 
-def _stage_outputs(out: Path) -> dict[str, bytes]:
+def _stage_outputs(out: Path, root: Path | None = None) -> dict[str, bytes]:
     """The bytes of every file a result depends on: descriptor stores, ranked lists, the
-    masks' and pseudo labels' tables, the report's JSON. Tables name their images by
-    absolute path, so the run folder is replaced by a placeholder in them."""
+    masks' and pseudo labels' tables, the report's JSON, of the run in ``out`` (whose
+    shared stages are in ``root``, ``out`` itself for one seed). Tables name their images
+    by absolute path, so the run's folders are replaced by a placeholder in them."""
     files = [out / "report.json", out / "masks" / "predicted" / "manifest.csv"]
     files += sorted((out / "stores").rglob("*.npy")) + sorted((out / "search").rglob("*.npz"))
     files += sorted((out / "pseudo_labels" / "selected").rglob("*.csv"))
-    here = str(out).encode()
+    folders = [str(out).encode(), str(root or out).encode()]
+
+    def placeholder(data: bytes) -> bytes:
+        for folder in folders:
+            data = data.replace(folder, b"<run>")
+        return data
+
     return {
-        str(f.relative_to(out)): f.read_bytes().replace(here, b"<run>")
+        str(f.relative_to(out)): placeholder(f.read_bytes())
         if f.suffix == ".csv"
         else f.read_bytes()
         for f in files
     }
 
 
-def test_two_identical_runs_give_byte_identical_outputs(quick_run, tmp_path_factory):
+@pytest.fixture(scope="module")
+def two_seed_run(tmp_path_factory) -> tuple[Path, dict]:
+    """A ``--quick`` run of the demo config with seeds 0 and 1, in a fresh folder: its seed 0
+    is a second, independent run of :func:`quick_run`'s settings."""
+    return _quick_variant_run(tmp_path_factory.mktemp("two-seeds"), "seeds: [0, 1]\n")
+
+
+@pytest.mark.slow
+def test_two_identical_runs_give_byte_identical_outputs(quick_run, two_seed_run):
+    """The seed-0 run of a two-seed pipeline trains with the same settings and seed as the
+    one-seed run, in another folder: every result is byte for byte the same."""
     out, records = quick_run
-    again = tmp_path_factory.mktemp("pipeline-again")
-    second = run_pipeline(CONFIG, again, quick=True, progress=False)
-    first_files, second_files = _stage_outputs(out), _stage_outputs(again)
+    root, second = two_seed_run
+    first_files = _stage_outputs(out)
+    second_files = _stage_outputs(root / "seed-0", root)
     assert list(first_files) == list(second_files) and len(first_files) > 10
     differ = [name for name in first_files if first_files[name] != second_files[name]]
     assert not differ, f"files differ between two identical runs: {differ}"
     for name in ("teacher", "ld_netvlad", "pseudo_labels"):
-        env = second[name]["environment"]
+        env = second[f"seed-0/{name}"]["environment"]
         assert env == records[name]["environment"]
         assert env["torch_threads"] >= 1 and env["versions"]["torch"]
     assert records["teacher"]["environment"]["seed"] == 0
     assert records["data"]["environment"]["seed"] is None  # shared by every seed
 
 
+@pytest.mark.slow
 def test_second_identical_call_skips_every_stage(quick_run, capsys):
     out, _ = quick_run
     assert main(["pipeline", "--config", str(CONFIG), "--quick", "--out", str(out)]) == 0
@@ -289,6 +309,7 @@ def test_second_identical_call_skips_every_stage(quick_run, capsys):
     assert f"report: {out / 'report.md'}" in printed
 
 
+@pytest.mark.slow
 def test_force_reruns_the_stage_and_what_reads_it(quick_run):
     out, _ = quick_run
     before = (out / "report.json").stat().st_mtime_ns
@@ -298,6 +319,7 @@ def test_force_reruns_the_stage_and_what_reads_it(quick_run):
     assert (out / "report.json").stat().st_mtime_ns > before
 
 
+@pytest.mark.slow
 def test_a_changed_setting_reruns_only_the_stages_that_read_it(quick_run, tmp_path):
     out, _ = quick_run
     variant = tmp_path / "variant.yaml"
@@ -366,8 +388,9 @@ def _quick_variant_run(tmp_path: Path, settings: str, segmentation: str = "") ->
     return out, run_pipeline(variant, out, quick=True, progress=False)
 
 
-def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(tmp_path):
-    out, records = _quick_variant_run(tmp_path, "seeds: [0, 1]\n")
+@pytest.mark.slow
+def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(two_seed_run):
+    out, records = two_seed_run
     assert {"data", "split", "seed-0/teacher", "seed-1/search", "report"} <= set(records)
     assert records["seed-1/teacher"]["environment"]["seed"] == 1
     report = json.loads((out / "report.json").read_text())
@@ -403,6 +426,7 @@ def variants_run(tmp_path_factory) -> tuple[Path, dict]:
     )
 
 
+@pytest.mark.slow
 def test_split_variants_each_cut_their_split_and_the_report_averages_them(variants_run):
     out, records = variants_run
     assert {"data", "variant-0/split", "variant-2/search", "report"} <= set(records)
@@ -422,6 +446,7 @@ def test_split_variants_each_cut_their_split_and_the_report_averages_them(varian
     assert "Split variant 2" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_localization_images_moved_to_the_source_horizon_feed_ld_and_sd(variants_run):
     out, records = variants_run
     localization = Path(records["variant-0/pseudo_labels"]["outputs"]["localization"])

@@ -30,6 +30,7 @@ def _scalars(run_dir: Path) -> dict[str, list[float]]:
     return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
 
 
+@pytest.mark.slow
 def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     runs = tmp_path / "runs"
     every_1000_queries = "--model.init_args.refresh_each_epoch=false"  # counted across epochs
@@ -126,6 +127,7 @@ def test_fit_logs_recall_checkpoints_by_it_and_resumes(tiny, tmp_path):
     torch.testing.assert_close(out.norm(dim=1), torch.ones(3))
 
 
+@pytest.mark.slow
 def test_the_fast_training_path_fits_and_skips_only_easy_tuples(tiny, tmp_path):
     """The default path (distinct images, frozen-prefix cache, easy tuples skipped) trains
     as the plain one does: every mined tuple is counted, the easy ones are left out, and
@@ -138,6 +140,7 @@ def test_the_fast_training_path_fits_and_skips_only_easy_tuples(tiny, tmp_path):
     assert len(scalars["val/recall@5"]) == 2 and all(0 <= r <= 1 for r in scalars["val/recall@5"])
 
 
+@pytest.mark.slow
 def test_a_fit_trains_the_same_with_or_without_its_centroid_cache(tiny, tmp_path):
     """Computing the centroids iterates a loader, which draws from the global RNG; it is
     isolated, so the shuffling (and the weights) do not depend on the cache being there."""
@@ -154,6 +157,7 @@ def test_a_fit_trains_the_same_with_or_without_its_centroid_cache(tiny, tmp_path
         assert torch.equal(value, weights[1][key]), key
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("each_epoch", "refreshed_epochs"), [(True, 3), (False, 1)])
 def test_the_mining_cache_is_refreshed_every_epoch_by_default(
     tiny, tmp_path, each_epoch, refreshed_epochs

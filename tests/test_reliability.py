@@ -142,6 +142,7 @@ def in_process_fit(monkeypatch):
     torch.set_num_threads(threads)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_stops_fit_with_a_resumable_last_ckpt(
     signum, synthtown_tiny, tmp_path, in_process_fit
@@ -192,6 +193,7 @@ def _signal_self_after_step(steps: Path, signum: signal.Signals) -> threading.Th
     return thread
 
 
+@pytest.mark.slow
 def test_pipeline_never_records_an_interrupted_stage_and_a_rerun_resumes_it(
     synthtown_tiny, tmp_path, in_process_fit, capsys
 ):

@@ -304,6 +304,7 @@ def test_camvid_fit_logs_miou_and_images(shared_data, tmp_path):
     assert len(list((run / "checkpoints").glob("best-*.ckpt"))) == 1
 
 
+@pytest.mark.slow
 def test_synthtown_fit_reports_miou_and_downstream_recall(tiny, tmp_path):
     extra = ["--data.format=synthtown", "--data.train_on=labelled_images"]
     extra += ["--trainer.callbacks+=semloc.callbacks.RetrievalValidation"]
@@ -323,6 +324,7 @@ def test_synthtown_fit_reports_miou_and_downstream_recall(tiny, tmp_path):
     torch.testing.assert_close(probs.sum(dim=1), torch.ones(2, 72, 96))
 
 
+@pytest.mark.slow
 def test_training_overfits_four_images(tiny):
     """30 AdamW steps on 4 SynthTown images: loss falls and accuracy beats the untrained net."""
     torch.manual_seed(0)

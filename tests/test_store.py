@@ -283,6 +283,7 @@ def test_extract_store_errors_name_the_input(tiny, checkpoint, tmp_path):
         extract_store(checkpoint[0], tiny, tmp_path / "out", traversal="nowhere", progress=False)
 
 
+@pytest.mark.slow
 def test_evaluate_scores_a_checkpoint_as_its_plain_network_ranks(tiny, checkpoint, tmp_path):
     from semloc.cli import main
     from semloc.retrieval.metrics import evaluate

@@ -141,6 +141,7 @@ def test_city_frames_label_every_pixel_by_its_object(condition: str) -> None:
 
 
 # ---------------------------------------------------------------- determinism
+@pytest.mark.slow
 def test_generation_is_deterministic(tiny, tmp_path: Path) -> None:
     out, _ = tiny
     again = generate("tiny", tmp_path / "again", seed=0, size=SIZE, progress=False)

@@ -19,6 +19,7 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
+import pytest
 import torch
 
 from semloc.zoo import load
@@ -83,6 +84,7 @@ def _venv_with_wheel(tmp_path: Path, wheel: Path) -> Path:
     return venv
 
 
+@pytest.mark.slow
 def test_an_installed_wheel_lists_the_cards_and_loads_a_bundle_from_semloc_home(tmp_path):
     wheel = _build_wheel(tmp_path)
     with zipfile.ZipFile(wheel) as archive:

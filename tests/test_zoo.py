@@ -413,6 +413,7 @@ def test_the_camvid_segmenter_labels_real_street_photographs(shared_data):
     assert metrics["test/images"] == len(test) and 0.5 < metrics["test/miou"] < 0.7
 
 
+@pytest.mark.slow
 def test_the_real_world_cards_give_their_corridor_recall_and_beat_the_synthtown_ld(
     shared_data, tmp_path
 ):

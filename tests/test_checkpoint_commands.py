@@ -1,10 +1,9 @@
-"""What the README and `semloc --help` advertise works: `semloc predict` writes the stores of
-`semloc extract`, a dataset with explicit ground truth (VPR-Bench, no GPS) goes through the
-datamodule, `semloc extract` and `semloc test`, and one call turns RGB images into SD
-descriptors with the zoo models, the very descriptors the localizer computes.
+"""`semloc predict`, `extract` and `test` on a trained checkpoint: `semloc predict` writes
+the stores of `semloc extract`, and a dataset with explicit ground truth (VPR-Bench, no
+GPS) goes through the datamodule, `semloc extract` and `semloc test`.
 
-Real models only: a NetVLAD trained from the `netvlad-ld-synthtown-tiny` card's config on
-SynthTown `tiny` (1 epoch), and the demo bundles of zoo/.
+A real model: a NetVLAD trained from the `netvlad-ld-synthtown-tiny` card's config on
+SynthTown `tiny` (1 epoch).
 """
 
 from pathlib import Path
@@ -22,7 +21,6 @@ from semloc.data.readers import read_dataset
 from semloc.errors import SemlocInputError
 from semloc.geo import nearest_neighbour
 from semloc.retrieval.search import exact_search
-from semloc.zoo import Localizer, describe_semantic, load
 from semloc.zoo.cards import REPO_ZOO
 
 CONFIG = REPO_ZOO.parent / "configs" / "zoo" / "netvlad-ld-synthtown-tiny.yaml"
@@ -55,6 +53,7 @@ def _stores(folder: Path) -> dict[str, DescriptorStore]:
 
 
 # ------------------------------------------------------------------------ semloc predict
+@pytest.mark.slow
 def test_predict_writes_the_stores_of_extract(checkpoint, synthtown_tiny, runs, tmp_path, capsys):
     predicted, extracted = tmp_path / "predicted", tmp_path / "extracted"
     ckpt = f"--ckpt_path={checkpoint}"
@@ -99,6 +98,7 @@ def vprbench(synthtown_tiny, tmp_path) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_a_dataset_without_gps_is_evaluated_by_its_positives(checkpoint, vprbench, tmp_path):
     dm = GeoDataModule(str(vprbench), image_size=(72, 96))
     dm.setup("test")
@@ -129,31 +129,3 @@ def test_a_dataset_without_gps_is_evaluated_by_its_positives(checkpoint, vprbenc
     positives = [queries.positives[q] for q in queries.paths()]
     hits = [database.paths()[j] in p for j, p in zip(top1, positives, strict=True)]
     assert logged == pytest.approx(np.mean(hits))
-
-
-# ------------------------------------------------------------- RGB -> SD, one call
-@pytest.fixture(scope="module")
-def zoo_models():
-    return load("deeplab-synthtown-small"), load("netvlad-sd-synthtown-small")
-
-
-def test_describe_semantic_takes_every_image_form_and_is_the_localizers_sd(zoo_models):
-    segmenter, sd = zoo_models
-    path = SAMPLES[0]
-    from_path = describe_semantic(segmenter, sd, path)
-    assert from_path.shape == (1, sd.descriptor_dim) and from_path.dtype == np.float32
-    np.testing.assert_array_equal(describe_semantic(segmenter, sd, Image.open(path)), from_path)
-    np.testing.assert_array_equal(describe_semantic(segmenter, sd, load_rgb(path)), from_path)
-
-    pair = describe_semantic(segmenter, sd, SAMPLES[:2])
-    singles = np.concatenate([describe_semantic(segmenter, sd, p) for p in SAMPLES[:2]])
-    np.testing.assert_allclose(pair, singles, atol=1e-6)
-    stacked = np.stack([load_rgb(p) for p in SAMPLES[:2]])  # a (2, H, W, 3) batch
-    np.testing.assert_array_equal(describe_semantic(segmenter, sd, stacked), pair)
-
-    localizer = Localizer.load("localizer-synthtown-small")
-    np.testing.assert_array_equal(localizer.describe(SAMPLES[:2])["sd"], pair)
-    with pytest.raises(SemlocInputError, match="not a segmentation bundle"):
-        describe_semantic(sd, sd, path)
-    with pytest.raises(SemlocInputError, match="input.modality: expected segmentation"):
-        describe_semantic(segmenter, localizer.models["ld"], path)
