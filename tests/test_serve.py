@@ -5,12 +5,14 @@ import io
 import json
 import os
 import signal
+import socket
 import struct
 import threading
 import time
 import zlib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -20,12 +22,15 @@ from PIL import Image
 
 from semloc.cli import main
 from semloc.zoo.localizer import Localizer
-from semloc.zoo.serve import localization_worker, make_app
+from semloc.zoo.serve import BODY_TIMEOUT_S as SERVE_BODY_TIMEOUT_S
+from semloc.zoo.serve import json_protocol_errors, localization_worker, make_app, strict_json
 
 REPO = Path(__file__).resolve().parents[1]
 LOCALIZER = "localizer-synthtown-small"
-SAMPLE = REPO / "zoo" / "samples" / "night-000112.png"
+SAMPLES = REPO / "zoo" / "samples"
+SAMPLE = SAMPLES / "night-000112.png"
 MAX_MB = 1.0  # the test server's body limit
+BODY_TIMEOUT_S = 2.0  # the test server's time for a whole body
 
 
 @pytest.fixture(scope="module")
@@ -40,21 +45,33 @@ def localizer(worker: ThreadPoolExecutor) -> Localizer:
     return worker.submit(Localizer.load, LOCALIZER).result()
 
 
+@contextmanager
+def serving(app: web.Application) -> Iterator[str]:
+    """``app`` on a free port of 127.0.0.1, its event loop in a background thread, with
+    aiohttp's protocol errors as JSON (as ``semloc serve`` runs it); yields the URL."""
+    loop = asyncio.new_event_loop()
+    with json_protocol_errors():  # connections are handled while it is in force
+        runner = web.AppRunner(app)
+        loop.run_until_complete(runner.setup())
+        loop.run_until_complete(web.TCPSite(runner, "127.0.0.1", 0).start())
+        host, port = runner.addresses[0][:2]
+        thread = threading.Thread(target=loop.run_forever, daemon=True)
+        thread.start()
+        try:
+            yield f"http://{host}:{port}"
+        finally:
+            asyncio.run_coroutine_threadsafe(runner.cleanup(), loop).result(timeout=30)
+            loop.call_soon_threadsafe(loop.stop)
+            thread.join()
+            loop.close()
+
+
 @pytest.fixture(scope="module")
 def url(localizer: Localizer, worker: ThreadPoolExecutor) -> Iterator[str]:
-    """The service on a free port of 127.0.0.1, its event loop in a background thread."""
-    loop = asyncio.new_event_loop()
-    runner = web.AppRunner(make_app(localizer, MAX_MB, worker))
-    loop.run_until_complete(runner.setup())
-    loop.run_until_complete(web.TCPSite(runner, "127.0.0.1", 0).start())
-    host, port = runner.addresses[0][:2]
-    thread = threading.Thread(target=loop.run_forever, daemon=True)
-    thread.start()
-    yield f"http://{host}:{port}"
-    asyncio.run_coroutine_threadsafe(runner.cleanup(), loop).result(timeout=30)
-    loop.call_soon_threadsafe(loop.stop)
-    thread.join()
-    loop.close()
+    """The service, serving the JSON path form for the zoo's samples, a body within 2 s."""
+    app = make_app(localizer, MAX_MB, worker, path_root=SAMPLES, body_timeout_s=BODY_TIMEOUT_S)
+    with serving(app) as address:
+        yield address
 
 
 def call(method: str, url: str, **kwargs: Any) -> tuple[int, Any]:
@@ -139,14 +156,111 @@ def test_a_body_that_is_not_an_image_is_a_400_naming_it(url, body, message):
         ({"k": 2}, 'request body: expected a JSON object {"path": ..., "k": ...}'),
         ({"path": str(SAMPLE), "size": 3}, "request body: unknown field 'size' (expected k, path)"),
         ({"path": "zoo/samples/night-000112.png"}, "request body: path: expected an absolute"),
-        ({"path": "/nonexistent/q.png"}, "/nonexistent/q.png: image file not found"),
+        ({"path": str(SAMPLES / "missing.png")}, "missing.png: image file not found"),
         ({"path": str(SAMPLE), "k": 0}, "request body: k: expected an integer in [1, 10], got 0"),
     ],
 )
 def test_a_bad_json_request_is_a_400_naming_the_field(url, request_json, message):
     status, answer = call("POST", f"{url}/localize", json=request_json)
     assert status == 400
-    assert answer["error"].startswith(message)
+    assert message in answer["error"]
+
+
+@pytest.mark.parametrize(
+    "path", ["/etc/shadow", "/nonexistent/q.png", f"{SAMPLES}/../../README.md"]
+)
+def test_a_path_outside_the_served_folder_is_a_403_that_tells_nothing(url, path):
+    status, answer = call("POST", f"{url}/localize", json={"path": path})
+    assert (status, answer["error"]) == (
+        403,
+        "request body: path: outside the served folder (--path-root)",
+    )
+
+
+def test_the_json_path_form_is_off_without_a_path_root(localizer, worker):
+    with serving(make_app(localizer, MAX_MB, worker)) as address:
+        status, answer = call("POST", f"{address}/localize", json={"path": str(SAMPLE)})
+        assert status == 403 and "the JSON path form is off" in answer["error"]
+        status, _ = call("POST", f"{address}/localize", data=SAMPLE.read_bytes())
+        assert status == 200  # uploads still work
+
+
+@pytest.mark.parametrize(
+    ("headers", "body", "message"),
+    [
+        ({"Content-Type": "application/json"}, b"[" * 100_000, "JSON nested too deeply"),
+        ({"Content-Type": "multipart/form-data"}, b"--x\r\n", "multipart form: malformed"),
+    ],
+    ids=["nested-json", "multipart-without-boundary"],
+)
+def test_malformed_bodies_are_400_not_500(url, headers, body, message):
+    status, answer = call("POST", f"{url}/localize", data=body, headers=headers)
+    assert status == 400 and message in answer["error"]
+
+
+def _raw(address: str, request: bytes) -> tuple[int, str, dict]:
+    """Send raw bytes to the service; its status, Content-Type and JSON body."""
+    host, port = address.removeprefix("http://").split(":")
+    with socket.create_connection((host, int(port)), timeout=10) as sock:
+        sock.sendall(request)
+        data = b""
+        while chunk := sock.recv(65536):
+            data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    lines = head.decode("latin-1").split("\r\n")
+    fields = dict(line.split(": ", 1) for line in lines[1:])
+    return int(lines[0].split()[1]), fields["Content-Type"], json.loads(body)
+
+
+@pytest.mark.parametrize(
+    "request_bytes",
+    [
+        b"NOT AN HTTP REQUEST\r\n\r\n",
+        b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000 + b"\r\n\r\n",
+        b"POST /localize HTTP/1.1\r\nHost: x\r\nContent-Length: -3\r\n\r\n",
+    ],
+    ids=["not-http", "100-kB-header", "bad-content-length"],
+)
+def test_aiohttp_protocol_errors_are_json(url, request_bytes):
+    status, content_type, answer = _raw(url, request_bytes)
+    assert 400 <= status < 500
+    assert content_type.startswith("application/json")
+    assert answer["error"].startswith("malformed request:") and "\n" not in answer["error"]
+
+
+def test_stalled_uploads_hold_no_slot_a_real_request_needs(url, expected):
+    """32 clients start a body and never finish it: a real request is still answered at
+    once, and each stalled one gets a 408 after the body timeout."""
+    host, port = url.removeprefix("http://").split(":")
+    stalled = []
+    for _ in range(32):
+        sock = socket.create_connection((host, int(port)))
+        sock.sendall(b"POST /localize HTTP/1.1\r\nHost: x\r\nContent-Length: 5000\r\n\r\nabc")
+        stalled.append(sock)
+    try:
+        started = time.monotonic()
+        status, body = call("POST", f"{url}/localize", data=SAMPLE.read_bytes())
+        assert status == 200 and body == expected(SAMPLE)
+        assert time.monotonic() - started < 5.0
+        for sock in stalled:
+            sock.settimeout(BODY_TIMEOUT_S + 10)
+            assert sock.recv(4096).split(b"\r\n")[0].endswith(b"408 Request Timeout")
+    finally:
+        for sock in stalled:
+            sock.close()
+
+
+def test_an_answer_is_never_invalid_json():
+    assert strict_json({"lat": 1.5}) == '{"lat": 1.5}'
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        strict_json({"lat": float("nan")})
+
+
+def test_the_command_line_default_body_timeout_is_the_service_default():
+    from semloc.cli import build_parser
+
+    args = build_parser().parse_args(["serve", "--bundle", LOCALIZER])
+    assert args.body_timeout == SERVE_BODY_TIMEOUT_S and args.path_root is None
 
 
 def test_a_bad_k_in_the_query_string_is_a_400(url):

@@ -112,7 +112,14 @@ def _cmd_localize(args: argparse.Namespace) -> None:
 def _cmd_serve(args: argparse.Namespace) -> None:
     from semloc.zoo.serve import serve
 
-    serve(args.bundle, host=args.host, port=args.port, max_mb=args.max_mb)
+    serve(
+        args.bundle,
+        host=args.host,
+        port=args.port,
+        max_mb=args.max_mb,
+        path_root=args.path_root,
+        body_timeout_s=args.body_timeout,
+    )
 
 
 def _cmd_zoo_list(args: argparse.Namespace) -> None:
@@ -220,6 +227,17 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
     p.add_argument("--port", type="non_negative_int", default=8765, help="0: pick a free port")
     p.add_argument(
         "--max-mb", type="positive_float", default=20.0, help="largest request body (413 above)"
+    )
+    p.add_argument(
+        "--body-timeout",
+        type="positive_float",
+        default=10.0,
+        help="seconds a client has to send its whole request body (408 after)",
+    )
+    p.add_argument(
+        "--path-root",
+        default=None,
+        help='allow the JSON form {"path": ...} for images under this folder (off by default)',
     )
     p.set_defaults(func=_cmd_serve)
 

@@ -8,16 +8,25 @@ Endpoints (every answer is JSON, errors included: ``{"error": "<one line>"}``):
 - ``GET /healthz`` -> ``{"status": "ok", "bundle": <name>, "images_in_map": <rows>}``.
 - ``POST /localize`` with the image as the raw request body (any ``Content-Type`` but the
   two below), as the multipart/form-data file field ``image``, or as JSON
-  ``{"path": "/absolute/path.png"}`` (a file on the server's machine). The number of
+  ``{"path": "/absolute/path.png"}``: a file on the server's machine, only under the folder
+  given as ``--path-root`` (off without it, so that a client cannot make the service read
+  arbitrary files, nor learn which exist). The number of
   matches is ``?k=N`` for an upload and ``"k": N`` in the JSON form (default 5, at most the
   bundle's list length ``K``). The answer is the object ``semloc localize --json`` prints
   for one image (:meth:`~semloc.zoo.localizer.Localization.as_dict`).
 
 Errors: 400 for a body that is not a decodable image, a missing or unknown field, a bad
-``k`` or an unreadable path (the :class:`~semloc.errors.SemlocInputError` line, with
-``request body`` in place of an upload's temporary file); 404 for an unknown route; 405
-for a wrong method; 413 for a body above ``max_mb``; 503 while :data:`MAX_PENDING`
-requests are already in the service (so that waiting bodies cannot exhaust memory).
+``k``, malformed JSON or multipart, or an unreadable path under the root (the
+:class:`~semloc.errors.SemlocInputError` line, with ``request body`` in place of an
+upload's temporary file); 403 for the path form when it is off or the path is outside the
+root (the same answer whether the file exists or not); 404 for an unknown route; 405 for
+a wrong method; 408 for a body not received within ``body_timeout_s``; 413 for a body
+above ``max_mb``; 503 while :data:`MAX_READING` bodies are being received or
+:data:`MAX_PENDING` queries are waiting for the worker. Bodies are received before a
+query is admitted to the worker's queue, each within the timeout, so that clients that
+start an upload and never finish it hold neither the queue nor a reading slot for long.
+aiohttp's own protocol errors (malformed HTTP, an oversized header, a bad
+``Content-Length``) are JSON too (:func:`json_protocol_errors`).
 Uploaded bytes are written to a temporary file and localized by path, so that they are
 decoded exactly like ``semloc localize``'s files: by :func:`semloc.data.images.open_image`,
 whose one size policy refuses a decompression bomb from its header.
@@ -43,25 +52,34 @@ import logging
 import os
 import socket
 import tempfile
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from aiohttp import web
+from aiohttp import web, web_protocol, web_server
+from aiohttp.web_request import BaseRequest
 
 from semloc.errors import SemlocInputError, check_fields, integer
 from semloc.zoo.localizer import Localizer
 
 MAX_PENDING = 32
-"""Requests admitted at once (localizing or waiting for the worker); more are refused (503)."""
+"""Queries admitted at once (localizing or waiting for the worker); more are refused (503)."""
+MAX_READING = 128
+"""Request bodies received at once; more are refused (503) until one ends or times out."""
+BODY_TIMEOUT_S = 10.0
+"""Default time a client has to send a whole request body (``semloc serve --body-timeout``)."""
 ENDPOINTS = "GET /healthz, POST /localize"
 UPLOAD_NAME = "request body"  # how error messages name uploaded bytes
 
 LOCALIZER = web.AppKey("localizer", Localizer)
 WORKER = web.AppKey("worker", ThreadPoolExecutor)
 ADMITTED = web.AppKey("admitted", asyncio.Semaphore)
+READING = web.AppKey("reading", asyncio.Semaphore)
 MAX_BYTES = web.AppKey("max_bytes", int)
+PATH_ROOT = web.AppKey("path_root", Path)
+BODY_TIMEOUT = web.AppKey("body_timeout", float)
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +112,8 @@ async def _json_errors(request: web.Request, handler: Handler) -> web.StreamResp
     """Every failure as ``{"error": ...}``: user errors 400, HTTP errors their status, bugs 500."""
     try:
         return await handler(request)
+    except PathRefused as exc:
+        return _error(403, str(exc))
     except SemlocInputError as exc:
         return _error(400, str(exc))
     except web.HTTPException as exc:
@@ -122,20 +142,41 @@ def _only(found: set[str], allowed: set[str], where: str) -> None:
         )
 
 
-async def _json_query(request: web.Request, localizer: Localizer) -> Query:
-    """``{"path": "/absolute/path", "k": N}``: a file on the server's machine."""
-    try:
-        body = json.loads(await request.read())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SemlocInputError(f"{UPLOAD_NAME}: not valid JSON ({exc})") from None
-    if not isinstance(body, dict) or "path" not in body:
-        raise SemlocInputError(f'{UPLOAD_NAME}: expected a JSON object {{"path": ..., "k": ...}}')
-    _only(set(body), {"path", "k"}, UPLOAD_NAME)
-    path = body["path"]
+class PathRefused(SemlocInputError):
+    """The JSON path form is off, or its path lies outside the served root (403)."""
+
+
+def _served_path(path: Any, root: Path | None) -> str:
+    """``path`` of the JSON form, resolved, if it lies under ``root``; else
+    :class:`PathRefused`, whose text is the same whether the file exists or not."""
+    if root is None:
+        raise PathRefused(
+            f"{UPLOAD_NAME}: path: the JSON path form is off "
+            "(semloc serve --path-root DIR serves the images under DIR; or upload the image)"
+        )
     if not isinstance(path, str) or not Path(path).is_absolute():
         raise SemlocInputError(
             f"{UPLOAD_NAME}: path: expected an absolute path on the server, got {path!r}"
         )
+    resolved = Path(os.path.realpath(path))
+    if not resolved.is_relative_to(root):
+        raise PathRefused(f"{UPLOAD_NAME}: path: outside the served folder (--path-root)")
+    return str(resolved)
+
+
+async def _json_query(request: web.Request, localizer: Localizer) -> Query:
+    """``{"path": "/absolute/path", "k": N}``: a file on the server's machine, under
+    ``--path-root``."""
+    try:
+        body = json.loads(await request.read())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SemlocInputError(f"{UPLOAD_NAME}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise SemlocInputError(f"{UPLOAD_NAME}: JSON nested too deeply") from None
+    if not isinstance(body, dict) or "path" not in body:
+        raise SemlocInputError(f'{UPLOAD_NAME}: expected a JSON object {{"path": ..., "k": ...}}')
+    _only(set(body), {"path", "k"}, UPLOAD_NAME)
+    path = _served_path(body["path"], request.app.get(PATH_ROOT))
     k = _k_field(body["k"], localizer, UPLOAD_NAME) if "k" in body else None
     return path, k
 
@@ -147,7 +188,10 @@ async def _upload_query(request: web.Request, localizer: Localizer) -> Query:
     if request.content_type != "multipart/form-data":
         data = await request.read()
     else:
-        form = await request.post()
+        try:
+            form = await request.post()
+        except (ValueError, AssertionError, RuntimeError) as exc:  # no boundary, bad parts
+            raise SemlocInputError(f"multipart form: malformed ({exc})") from None
         _only(set(form), {"image"}, "multipart form")
         field = form.get("image")
         if not isinstance(field, web.FileField):
@@ -176,24 +220,40 @@ def localize_to_json(localizer: Localizer, image: str | bytes, k: int | None) ->
             raise SemlocInputError(str(exc).replace(upload.name, UPLOAD_NAME)) from None
 
 
+def _busy(what: str, limit: int) -> web.Response:
+    return _error(503, f"busy: {limit} {what}; retry later", {"Retry-After": "1"})
+
+
 async def _localize(request: web.Request) -> web.Response:
-    """``POST /localize``: read the query, localize it in the worker thread."""
-    admitted = request.app[ADMITTED]
+    """``POST /localize``: receive the query within the body timeout, then localize it in
+    the worker thread (the queue admits a query only once its body is in)."""
+    reading, admitted = request.app[READING], request.app[ADMITTED]
+    if reading.locked():
+        return _busy("request bodies are being received", MAX_READING)
+    localizer = request.app[LOCALIZER]
+    read = _json_query if request.content_type == "application/json" else _upload_query
+    timeout = request.app[BODY_TIMEOUT]
+    async with reading:
+        try:
+            image, k = await asyncio.wait_for(read(request, localizer), timeout)
+        except TimeoutError:
+            return _error(
+                408,
+                f"{UPLOAD_NAME}: not received within {timeout:g} s (semloc serve --body-timeout)",
+            )
     if admitted.locked():
-        return _error(
-            503,
-            f"busy: {MAX_PENDING} requests are already being localized or waiting; retry later",
-            {"Retry-After": "1"},
-        )
+        return _busy("requests are already being localized or waiting", MAX_PENDING)
     async with admitted:
-        localizer = request.app[LOCALIZER]
-        read = _json_query if request.content_type == "application/json" else _upload_query
-        image, k = await read(request, localizer)
         loop = asyncio.get_running_loop()
         found = await loop.run_in_executor(
             request.app[WORKER], localize_to_json, localizer, image, k
         )
-    return web.json_response(found)
+    return web.json_response(found, dumps=strict_json)
+
+
+def strict_json(obj: Any) -> str:
+    """JSON that any parser reads: a NaN or infinite number is an error, never ``NaN``."""
+    return json.dumps(obj, allow_nan=False)
 
 
 async def _healthz(request: web.Request) -> web.Response:
@@ -210,19 +270,68 @@ def localization_worker() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="semloc-localize")
 
 
-def make_app(localizer: Localizer, max_mb: float, worker: ThreadPoolExecutor) -> web.Application:
+def make_app(
+    localizer: Localizer,
+    max_mb: float,
+    worker: ThreadPoolExecutor,
+    *,
+    path_root: str | os.PathLike | None = None,
+    body_timeout_s: float = BODY_TIMEOUT_S,
+) -> web.Application:
     """The aiohttp application serving ``localizer`` in ``worker`` (the caller's, from
     :func:`localization_worker`, which loaded it); request bodies above ``max_mb`` megabytes
-    (2^20 bytes) are refused with 413."""
+    (2^20 bytes) are refused with 413, bodies not received within ``body_timeout_s``
+    seconds with 408. The JSON path form reads images under ``path_root`` only (off when
+    None)."""
     if not max_mb > 0:
         raise SemlocInputError(f"--max-mb: expected a number > 0, got {max_mb}")
+    if not body_timeout_s > 0:
+        raise SemlocInputError(f"--body-timeout: expected a number > 0, got {body_timeout_s}")
     max_bytes = int(max_mb * 2**20)
     app = web.Application(client_max_size=max_bytes, middlewares=[_json_errors])
     app[LOCALIZER], app[WORKER], app[MAX_BYTES] = localizer, worker, max_bytes
-    app[ADMITTED] = asyncio.Semaphore(MAX_PENDING)
+    app[ADMITTED], app[READING] = asyncio.Semaphore(MAX_PENDING), asyncio.Semaphore(MAX_READING)
+    app[BODY_TIMEOUT] = float(body_timeout_s)
+    if path_root is not None:
+        root = Path(path_root)
+        if not root.is_dir():
+            raise SemlocInputError(f"--path-root {root}: not a folder")
+        app[PATH_ROOT] = Path(os.path.realpath(root))
     app.router.add_get("/healthz", _healthz, allow_head=False)
     app.router.add_post("/localize", _localize)
     return app
+
+
+class _JsonErrorHandler(web_protocol.RequestHandler):
+    """aiohttp's connection handler, with its own protocol errors (malformed HTTP, an
+    oversized header, a bad ``Content-Length``: answered before any application code
+    runs, as text/plain) answered as semloc's ``{"error": ...}`` JSON instead."""
+
+    def handle_error(
+        self,
+        request: BaseRequest,
+        status: int = 500,
+        exc: BaseException | None = None,
+        message: str | None = None,
+    ) -> web.StreamResponse:
+        plain = super().handle_error(request, status, exc, message)
+        reason = " ".join(str(getattr(exc, "message", None) or message or plain.reason).split())
+        answer = _error(status, f"malformed request: {reason}" if status < 500 else reason)
+        answer.force_close()
+        return answer
+
+
+@contextmanager
+def json_protocol_errors() -> Iterator[None]:
+    """Within the block, servers that aiohttp starts answer its protocol errors as JSON
+    (:class:`_JsonErrorHandler`). aiohttp has no option for this: its ``Server`` builds
+    ``aiohttp.web_server.RequestHandler``, which is swapped here and put back after."""
+    original = web_server.RequestHandler
+    web_server.RequestHandler = _JsonErrorHandler  # type: ignore[misc]
+    try:
+        yield
+    finally:
+        web_server.RequestHandler = original  # type: ignore[misc]
 
 
 # ---------------------------------------------------------------------------- running
@@ -254,16 +363,29 @@ def _url(sock: socket.socket) -> str:
     return f"http://[{host}]:{port}" if sock.family == socket.AF_INET6 else f"http://{host}:{port}"
 
 
-def serve(bundle: str | os.PathLike, host: str, port: int, max_mb: float) -> None:
+def serve(
+    bundle: str | os.PathLike,
+    host: str,
+    port: int,
+    max_mb: float,
+    path_root: str | os.PathLike | None = None,
+    body_timeout_s: float = BODY_TIMEOUT_S,
+) -> None:
     """Load ``bundle`` (a localizer bundle folder or card name) and serve it on ``host:port``
-    until SIGTERM or SIGINT; prints one line with the URL (the real port when ``port`` is 0)
-    once it listens, and ``semloc serve: stopped`` at the end."""
+    until SIGTERM or SIGINT (:func:`make_app` for the other settings); prints one line with
+    the URL (the real port when ``port`` is 0) once it listens, and ``semloc serve:
+    stopped`` at the end."""
     with _bound_socket(host, port) as sock, localization_worker() as worker:
         localizer = worker.submit(Localizer.load, bundle).result()
-        app = make_app(localizer, max_mb, worker)
+        app = make_app(
+            localizer, max_mb, worker, path_root=path_root, body_timeout_s=body_timeout_s
+        )
         ready = (
             f"semloc serve: {localizer.spec['name']} ({len(localizer.map_rows)} map images) on "
             f"{_url(sock)} ({ENDPOINTS}; SIGTERM or Ctrl+C stops)"
         )
-        web.run_app(app, sock=sock, print=lambda _banner: print(ready, flush=True), access_log=None)
+        with json_protocol_errors():
+            web.run_app(
+                app, sock=sock, print=lambda _banner: print(ready, flush=True), access_log=None
+            )
     print("semloc serve: stopped", flush=True)
