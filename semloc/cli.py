@@ -15,12 +15,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
+from semloc import verbosity
 from semloc.errors import SemlocInputError
 from semloc.fit.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
 from semloc.io import NO_SPACE_ERRNOS, ensure_writable_dir, no_space
 from semloc.signals import Interrupted
 
 USER_ERROR = 2
+VERBOSE_FLAG = "--verbose"
 INDEX_KINDS = ("flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat")
 """semloc.retrieval.index.KINDS, spelled out: importing faiss to build the parser would slow
 every command (tests/test_index.py checks that the two agree)."""
@@ -513,6 +515,11 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__.splitlines()[0],
         epilog="training: semloc fit|validate|test|predict --config CONFIG.yaml (LightningCLI)",
     )
+    parser.add_argument(
+        VERBOSE_FLAG,
+        action="store_true",
+        help="show third-party output too (Lightning's, faiss's); also SEMLOC_LOG=debug",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_data_commands(sub)
     _add_evaluate_command(sub)
@@ -530,8 +537,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     A fit (``semloc fit``, a pipeline's training stage) stopped by SIGTERM or SIGINT saves
     ``last.ckpt`` and ends with one line and exit code 143 / 130; SIGINT elsewhere
-    exits 130 too. A full disk is one line naming the path and the free space, exit 2."""
+    exits 130 too. A full disk is one line naming the path and the free space, exit 2.
+    ``--verbose`` anywhere shows third-party output (:mod:`semloc.verbosity`)."""
     words = list(sys.argv[1:] if argv is None else argv)
+    verbose = VERBOSE_FLAG in words  # anywhere on the line, for every command
+    if verbose:
+        words = [w for w in words if w != VERBOSE_FLAG]
+        if argv is None:  # argparse and LightningCLI read sys.argv themselves
+            sys.argv = [sys.argv[0], *words]
+        else:
+            argv = words
+    verbosity.set_verbose(verbose)
     try:
         if words and words[0] in LIGHTNING_COMMANDS:
             run_lightning_cli(None if argv is None else words)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from semloc.cli import main
 from semloc.data.images import load_rgb
@@ -17,7 +18,7 @@ from semloc.pipeline import cache, run_pipeline
 from semloc.pipeline.config import load_config, validate
 from semloc.pipeline.fit_stages import dotted_arguments
 from semloc.pipeline.stages import STAGE_NAMES
-from semloc.reporting.pipeline_report import hybrid_gains
+from semloc.reporting.pipeline_report import hybrid_gains, write_pipeline_report
 from semloc.reporting.report import compact_summary
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import load_results
@@ -164,6 +165,14 @@ def test_start_resumes_same_key_and_empties_otherwise(tmp_path):
     assert again["digest"] != record["digest"]  # a rerun changes every key downstream
 
 
+def test_a_resumed_stage_is_recorded_and_found(tmp_path):
+    for name, resumed in (("teacher", True), ("retrain", False)):
+        cache.start(tmp_path / name, "k", fresh=False)
+        record = cache.finish(tmp_path / name, "k", {}, 1.0, resumed=resumed)
+        assert record.get("resumed") is (True if resumed else None)
+    assert cache.resumed_stages(tmp_path) == ["teacher"]
+
+
 # ------------------------------------------------------------------------------- gains
 def test_hybrid_gains_in_points_over_inputs_and_best_single():
     def m(r1: float, t5: float) -> dict:
@@ -230,6 +239,15 @@ def test_quick_run_runs_every_stage_and_writes_the_report(quick_run):
     galleries = sorted(p.name for p in (out / "galleries").glob("*.png"))
     assert "ld_netvlad_fails_hybrid_dl_succeeds.png" in galleries
     assert "hybrid_dl_fails_ld_netvlad_succeeds.png" in galleries
+
+
+@pytest.mark.slow
+def test_a_report_of_resumed_stages_says_so(quick_run, tmp_path):
+    _, records = quick_run
+    outputs = {name: record["outputs"] for name, record in records.items()}
+    md = write_pipeline_report(load_config(CONFIG, quick=True), outputs, tmp_path, ["teacher"])
+    assert "Resumed after an interruption: teacher." in md.read_text()
+    assert json.loads((tmp_path / "report.json").read_text())["resumed_stages"] == ["teacher"]
 
 
 @pytest.mark.slow
@@ -367,6 +385,16 @@ def test_a_second_pipeline_in_the_same_folder_is_refused(tmp_path):
         run_pipeline(CONFIG, tmp_path, quick=True, progress=False)
     with cache.run_lock(tmp_path):  # released: it can be taken again
         pass
+
+
+def test_a_k_beyond_the_test_map_stops_before_any_training(tmp_path, capsys):
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(f"base: {CONFIG}\nevaluation: {{k: 40}}\n")
+    out = tmp_path / "run"
+    argv = ["pipeline", "--config", str(variant), "--quick", "--out", str(out)]
+    err = one_line_error(capsys, argv, "evaluation.k: 40 is more than the 16 database images")
+    assert "expected at most 16" in err
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["data", "split"]
 
 
 def test_seeds_must_be_distinct_non_negative_integers(tmp_path):

@@ -57,16 +57,31 @@ def test_json_round_trips_the_numbers(report):
 def test_markdown_tables(report):
     out, md, _ = report
     text = md.read_text()
-    assert text.startswith("# SynthTown test\n")
-    assert "| Method | Recall@1 | Recall@5 | Recall@10 | Top-1 recall@25m | Queries |" in text
-    # LD-VL, all queries: R@1 = 0.525, R@5 = 0.625, R@10 = 0.75, top-1@25m = 0.3 + 0.1 = 0.4
-    assert "| LD-VL | 0.525 | 0.625 | 0.750 | 0.400 | 30 | 2 |" in text
-    # Hybrid-VL, night (scale 0.6): R@1 = 0.315, R@5 = 0.375, R@10 = 0.45, top-1@25m = 0.24
+    # the summary table of all queries comes first, before the notes
+    assert text.startswith("# SynthTown test\n\n## All queries\n")
+    assert text.index("| LD-VL |") < text.index("- k = 10")
+    header = "| Method | Recall@1 | Recall@5 | Recall@10 | Top-1 recall@5m | Top-1 recall@25m |"
+    assert header in text
+    # LD-VL, all queries: R@1 = 0.525, R@5 = 0.625, R@10 = 0.75, top-1@5m = 0.3 + 0.02,
+    # top-1@25m = 0.3 + 0.1
+    assert "| LD-VL | 0.525 | 0.625 | 0.750 | 0.320 | 0.400 | 30 | 2 |" in text
+    # Hybrid-VL, night (scale 0.6): R@1 = 0.315, R@5 = 0.375, R@10 = 0.45, top-1@5m = 0.192,
+    # top-1@25m = 0.24
     night = text[text.index("## Condition: night") :]
-    assert "| Hybrid-VL | 0.315 | 0.375 | 0.450 | 0.240 | 12 | 2 |" in night
+    assert "| Hybrid-VL | 0.315 | 0.375 | 0.450 | 0.192 | 0.240 | 12 | 2 |" in night
     assert text.index("## All queries") < text.index("## Condition: sunny") < text.index("night")
     assert "![recall_at_n.png](recall_at_n.png)" in text
     assert "![matches](samples/matches.png)" in text
+
+
+def test_headline_sections_before_the_conditions_and_details_after(tmp_path):
+    results = {"LD-VL": _result(1.0)}
+    md = write_report(
+        results, tmp_path, "t", sections=["## Headline gains"], detail_sections=["## Detail"]
+    )
+    text = md.read_text()
+    order = ["## All queries", "## Headline gains", "## Condition: sunny", "## Detail", "## Plots"]
+    assert [text.index(h) for h in order] == sorted(text.index(h) for h in order)
 
 
 @pytest.mark.parametrize("name", ["recall_at_n.png", "top1_recall_at_d.png"])
@@ -87,7 +102,7 @@ def test_missing_values_and_no_positions(tmp_path):
         del summary["top1_recall@D"]
     result["recall@N"] = {1: 0.5, 2: 0.75}  # k = 2: no Recall@5 / @10
     md = write_report({"SD-VL": result}, tmp_path, "no GPS")
-    assert "| SD-VL | 0.500 | – | – | – | 30 | 2 |" in md.read_text()
+    assert "| SD-VL | 0.500 | – | – | – | – | 30 | 2 |" in md.read_text()
     assert not (tmp_path / "top1_recall_at_d.png").exists()
 
 

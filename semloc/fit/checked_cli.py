@@ -32,7 +32,7 @@ from lightning.pytorch.cli import LightningCLI
 
 from semloc.callbacks.prediction_writer import DescriptorPredictionWriter
 from semloc.data.datamodule import GeoDataModule
-from semloc.errors import SemlocInputError
+from semloc.errors import SemlocInputError, check_fields, integer, optional
 
 SUBCOMMANDS = ("fit", "validate", "test", "predict")
 # raise ArgumentError instead of printing the usage and exiting, on every parser
@@ -136,11 +136,23 @@ class _Parsed(Exception):
     """Raised by :class:`_ParseOnlyCLI` once the arguments are parsed."""
 
 
+TRAINER_RANGES = {
+    "max_epochs": optional(integer(-1)),
+    "min_epochs": optional(integer(0)),
+    "max_steps": integer(-1),
+    "check_val_every_n_epoch": optional(integer(1)),
+}
+"""The ranges the Trainer itself enforces when it is built (``-1``: no limit), checked by a
+dry parse so that a pipeline refuses a bad stage before its first stage runs."""
+
+
 class _ParseOnlyCLI(CheckedCLI):
     """Parses and validates the arguments, then stops: nothing is built or trained."""
 
     def parse_arguments(self, parser: Any, args: Any) -> None:
         super().parse_arguments(parser, args)
+        trainer = self.config[self.config["subcommand"]]["trainer"]
+        check_fields(vars(trainer), TRAINER_RANGES, prefix="trainer.")
         raise _Parsed
 
 

@@ -142,14 +142,20 @@ def run_lightning_cli(argv: Sequence[str] | None) -> None:
     key, type or value is one :class:`SemlocInputError` line naming the field
     (:class:`~semloc.fit.checked_cli.CheckedCLI`); ``--help`` prints the usage.
 
+    Lightning's info lines, warnings and model summary are shown only when verbose
+    (:mod:`semloc.verbosity`).
+
     Every trainer gets an :class:`~semloc.callbacks.interrupt.InterruptCheckpoint` (a
     persistent callback, whatever the config's ``trainer.callbacks``): a SIGTERM or
     SIGINT while a fit trains raises :class:`Interrupted` once the batch is done and
     ``last.ckpt`` saved, never a normal return."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+    from semloc import verbosity
     from semloc.callbacks.interrupt import InterruptCheckpoint
     from semloc.fit.checked_cli import cli
+
+    verbosity.apply()  # Lightning, now imported, has set its loggers to INFO
 
     command_line = sys.argv
     args = None if argv is None else expand_config_arguments(argv)
@@ -160,7 +166,11 @@ def run_lightning_cli(argv: Sequence[str] | None) -> None:
         cli(
             args,
             save_config_kwargs={"overwrite": True},
-            trainer_defaults={"callbacks": [stopper]},
+            # the model summary table only when verbose; a config's own setting wins
+            trainer_defaults={
+                "callbacks": [stopper],
+                "enable_model_summary": verbosity.is_verbose(),
+            },
         )
     except SIGTERMException:  # a SystemExit without code: Lightning's stop, not an exit 0
         raise stopper.interrupted() from None

@@ -138,7 +138,8 @@ def kmeans_centroids(features: Tensor, k: int, seed: int = 0, niter: int = 100) 
     k-means++ seeding (scikit-learn) then ``niter`` Lloyd iterations with
     ``faiss.Kmeans`` (100 as in the reference implementation, which seeds at
     random; random seeding can leave two centroids in one cluster). faiss
-    subsamples to 256 points per centroid when given more.
+    subsamples to 256 points per centroid when given more. Fewer than its 39 points per
+    centroid are accepted without faiss's warning: that threshold only prints it.
     """
     import faiss
     from sklearn.cluster import kmeans_plusplus
@@ -147,7 +148,9 @@ def kmeans_centroids(features: Tensor, k: int, seed: int = 0, niter: int = 100) 
     if x.ndim != 2 or len(x) < k:
         raise SemlocInputError(f"k-means with k={k} needs at least k features, got {x.shape}")
     seeds, _ = kmeans_plusplus(x, k, random_state=seed)
-    kmeans = faiss.Kmeans(x.shape[1], k, niter=niter, seed=seed, verbose=False)
+    kmeans = faiss.Kmeans(
+        x.shape[1], k, niter=niter, seed=seed, verbose=False, min_points_per_centroid=1
+    )
     kmeans.train(x, init_centroids=np.ascontiguousarray(seeds, dtype=np.float32))
     assert kmeans.centroids is not None  # set by train()
     return torch.from_numpy(kmeans.centroids.copy())

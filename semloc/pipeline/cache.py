@@ -125,11 +125,21 @@ def environment(seed: int | None) -> dict[str, Any]:
     return {"seed": seed, "torch_threads": torch.get_num_threads(), "versions": versions}
 
 
-def finish(folder: Path, key: str, outputs: dict, seconds: float, seed: int | None = None) -> dict:
+def finish(
+    folder: Path,
+    key: str,
+    outputs: dict,
+    seconds: float,
+    seed: int | None = None,
+    resumed: bool = False,
+) -> dict:
     """Write the stage's record (atomically) and drop its pending marker; returns the record.
 
     The record also holds the :func:`environment` the stage ran in (``seed`` is the
-    training seed of a per-seed stage, None for a shared one)."""
+    training seed of a per-seed stage, None for a shared one) and, when the stage
+    continued an interrupted run of the same key, ``"resumed": true``: a fit resumed from
+    its ``last.ckpt`` sees another data order and RNG state than an uninterrupted one, so
+    its numbers can differ (:func:`resumed_stages`, which the report names)."""
     finished = datetime.now(UTC).isoformat(timespec="seconds")
     body = {
         "key": key,
@@ -138,8 +148,16 @@ def finish(folder: Path, key: str, outputs: dict, seconds: float, seed: int | No
         "finished": finished,
         "environment": environment(seed),
     }
+    if resumed:
+        body["resumed"] = True
     digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
     record = {**body, "digest": digest}
     write_json_atomic(folder / RECORD, record)
     (folder / PENDING).unlink(missing_ok=True)
     return record
+
+
+def resumed_stages(root: Path) -> list[str]:
+    """The stages in ``root`` (one run's folder) whose record says they were resumed."""
+    records = sorted(root.glob(f"*/{RECORD}"))
+    return [path.parent.name for path in records if (_read(path) or {}).get("resumed")]

@@ -16,6 +16,7 @@ from semloc.pipeline.stages import (
     SHARED_STAGES,
     Context,
     Stage,
+    check_k_against_the_map,
     check_training_sections,
     stages_for,
 )
@@ -121,6 +122,7 @@ class _StageRunner:
         for stage in self.stages:
             if stage.name in SHARED_STAGES and stage.name not in shared:
                 shared[stage.name] = self.run(stage, root, root, None, shared)
+        check_k_against_the_map(self.cfg, shared["split"]["outputs"])
         seeds = self.cfg["seeds"]
         if len(seeds) == 1:
             seeded = self.run_seed(seeds[0], root, shared)
@@ -166,6 +168,7 @@ class _StageRunner:
         except (Interrupted, KeyboardInterrupt):  # no record: a rerun resumes the stage
             self.console.print(f"stage {stage.name}: interrupted, not recorded; rerun to resume")
             raise
-        record = cache.finish(folder, key, outputs, time.perf_counter() - started, seed=seed)
+        seconds = time.perf_counter() - started
+        record = cache.finish(folder, key, outputs, seconds, seed=seed, resumed=resumed)
         self.console.print(f"stage {stage.name}: done in {record['seconds']:.1f} s")
         return {**record, "skipped": False}

@@ -111,6 +111,19 @@ def _split(ctx: Context) -> Outputs:
     return {"table": str(ctx.folder)}
 
 
+def check_k_against_the_map(cfg: dict, split: Outputs) -> None:
+    """``evaluation.k`` at most the test split's database (the map the report scores), so
+    that no list is silently shorter than asked; checked once the split exists, before any
+    training. (The val split's lists, which W is chosen on, are cut to its own map.)"""
+    k = cfg["evaluation"]["k"]
+    database, _ = GeoImageTable.load(split["table"]).database_and_queries("test")
+    if k > len(database):
+        raise SemlocInputError(
+            f"evaluation.k: {k} is more than the {len(database)} database images of the test "
+            f"split; expected at most {len(database)}"
+        )
+
+
 def _thesis_queries(table: GeoImageTable, dataset: str) -> dict[str, Any]:
     """The thesis's published query counts per split (Section 4.2) beside semloc's, of the
     traversal the thesis evaluated; semloc's are counted before the pseudo_labels stage
@@ -421,9 +434,10 @@ def _search(ctx: Context) -> Outputs:
 
 
 def _report(ctx: Context) -> Outputs:
+    from semloc.pipeline.cache import resumed_stages
     from semloc.reporting.pipeline_report import write_pipeline_report
 
-    report = write_pipeline_report(ctx.cfg, ctx.outputs, ctx.out)
+    report = write_pipeline_report(ctx.cfg, ctx.outputs, ctx.out, resumed_stages(ctx.out))
     return {"report": str(report)}
 
 

@@ -100,8 +100,9 @@ def add_intervals(
                     gain["ci95"] = list(paired_bootstrap_ci(wins, base))
 
 
-def gains_markdown(gains: Mapping, title: str) -> str:
-    """The gains table: points over the better input and the best single method."""
+def gains_markdown(gains: Mapping, title: str, conditions: bool = False) -> str:
+    """The gains table: points over the better input and the best single method, of all
+    queries (the headline), or with ``conditions`` of each condition's queries."""
     labels = [label for _, _, label in HEADLINE]
     header = [f"{label} vs {over}" for over in ("better input", "best single") for label in labels]
     keys = [f"{label} over {over}" for over in ("inputs", "best_single") for label in labels]
@@ -109,6 +110,7 @@ def gains_markdown(gains: Mapping, title: str) -> str:
         (name, panel, [g.get(key) for key in keys])
         for name, by_panel in gains.items()
         for panel, g in by_panel.items()
+        if (panel != "all") == conditions
     ]
     intro = (
         "Points of the hybrid minus the named method; [95 % paired bootstrap interval "
@@ -184,8 +186,11 @@ def _galleries(
     return images
 
 
-def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Path) -> Path:
-    """Score every method's saved test lists and write ``out/report.{md,json}`` with figures."""
+def write_pipeline_report(
+    cfg: Mapping, outputs: Mapping[str, Mapping], out: Path, resumed: Sequence[str] = ()
+) -> Path:
+    """Score every method's saved test lists and write ``out/report.{md,json}`` with figures.
+    ``resumed`` names the stages that continued an interrupted run: the report says so."""
     ev = cfg["evaluation"]
     table = GeoImageTable.load(outputs["masks"]["table"])
     database, queries = table.database_and_queries("test")
@@ -205,7 +210,8 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
     gains = panel_gains(schema, hybrids)
     outcomes = headline_outcomes(ranked, queries, database, ev["radius_m"])
     add_intervals(gains, [outcomes], [panel_masks(queries)])
-    gains_md = gains_markdown(gains, "Gains of the hybrids (points, test split)")
+    headline = gains_markdown(gains, "Gains of the hybrids (points, test split)")
+    per_condition = gains_markdown(gains, "Gains per condition (points, test split)", True)
     primary = "hybrid_dl" if "hybrid_dl" in hybrids else next(iter(hybrids), None)
     notes = [
         f"Test split of {os.path.relpath(outputs['masks']['table'], out)}: {len(queries)} "
@@ -219,13 +225,28 @@ def write_pipeline_report(cfg: Mapping, outputs: Mapping[str, Mapping], out: Pat
         "sd_handcrafted is Eq. 3.1 on the retrained segmenter's masks; hybrid_fl is FusionNet "
         "on [sd_netvlad ‖ ld_netvlad] (Section 3.5.2).",
     ]
+    if resumed:
+        notes.append(
+            f"Resumed after an interruption: {', '.join(resumed)}. A fit resumed from its "
+            "last.ckpt continues with another data order and RNG state than an uninterrupted "
+            "one, so these numbers can differ from an uninterrupted run's (`semloc pipeline "
+            "--force STAGE` reruns a stage from the start)."
+        )
     extra = {
         "split": "test",
         "w_selected": None if primary is None else hybrids[primary]["w"],
         "hybrids": {n: {k: h[k] for k in ("inputs", "rule", "w")} for n, h in hybrids.items()},
         "gains": gains,
+        "resumed_stages": list(resumed),
     }
     title = "semloc pipeline report"
     return write_report(
-        results, out, title, images=images, notes=notes, sections=[gains_md], extra=extra
+        results,
+        out,
+        title,
+        images=images,
+        notes=notes,
+        sections=[headline],
+        extra=extra,
+        detail_sections=[per_condition],
     )

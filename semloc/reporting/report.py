@@ -21,7 +21,7 @@ from semloc.io import write_json_atomic, write_text_atomic, write_with_atomic
 
 ALL = "all"
 TABLE_NS = (1, 5, 10)
-TABLE_D = 25
+TABLE_DS = (5, 25)  # Top-1 recall@D columns of the tables: localization precision, then the radius
 SUMMARY_DS = (5, 10, 25, 50)
 MISSING = "–"
 RECALL_N_PNG = "recall_at_n.png"
@@ -94,14 +94,14 @@ def _fmt(value: float | None) -> str:
 
 
 def _table(methods: Mapping[str, Mapping]) -> list[str]:
-    header = [f"Recall@{n}" for n in TABLE_NS] + [f"Top-1 recall@{TABLE_D}m"]
+    header = [f"Recall@{n}" for n in TABLE_NS] + [f"Top-1 recall@{d}m" for d in TABLE_DS]
     lines = [
         "| Method | " + " | ".join(header) + " | Queries | Without positive |",
         "|---" * (len(header) + 3) + "|",
     ]
     for method, s in methods.items():
         recall, top1 = _curve(s["recall@N"]), _curve(s.get("top1_recall@D", {}))
-        values = [recall.get(n) for n in TABLE_NS] + [top1.get(TABLE_D)]
+        values = [recall.get(n) for n in TABLE_NS] + [top1.get(d) for d in TABLE_DS]
         cells = [_fmt(v) for v in values] + [str(s["n_queries"]), str(s["n_without_positive"])]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return lines
@@ -114,14 +114,19 @@ def _markdown(
     images: Mapping[str, str],
     notes: list[str],
     sections: Sequence[str],
+    detail_sections: Sequence[str],
 ) -> str:
-    lines = [f"# {title}", ""]
+    """The summary table of all queries first, then the notes and ``sections`` (the
+    headline findings), then each condition's table and ``detail_sections``, then plots."""
+    lines = [f"# {title}", "", "## All queries", "", *_table(panels[ALL]), ""]
     lines += [f"- {note}" for note in notes] + ([""] if notes else [])
     for section in sections:
         lines += [section.rstrip(), ""]
     for panel, methods in panels.items():
-        heading = "All queries" if panel == ALL else f"Condition: {panel}"
-        lines += [f"## {heading}", "", *_table(methods), ""]
+        if panel != ALL:
+            lines += [f"## Condition: {panel}", "", *_table(methods), ""]
+    for section in detail_sections:
+        lines += [section.rstrip(), ""]
     lines += ["## Plots", ""]
     for caption, link in [(p, p) for p in plots] + list(images.items()):
         lines += [f"![{caption}]({link})", ""]
@@ -157,15 +162,17 @@ def write_report(
     notes: list[str] | None = None,
     sections: Sequence[str] = (),
     extra: Mapping | None = None,
+    detail_sections: Sequence[str] = (),
 ) -> Path:
     """Write ``report.json``, ``report.md`` and the Recall@N / Top-1 recall@D PNGs to ``out_dir``.
 
     ``results`` is ``{method: semloc.retrieval.metrics.evaluate(...) output}``. The Markdown has
-    one table per panel (all queries, then each condition): method x Recall@1/5/10
-    and Top-1 recall@25m (thesis Section 4.1), with the query counts, followed by links
-    to the plots and to the extra ``images`` (``{caption: path}``, linked relative to
-    ``out_dir``). ``top1_recall_at_d.png`` is drawn only when some method has
-    positions. ``sections`` are Markdown blocks placed after the notes; ``extra`` is
+    one table per panel (all queries first, then each condition): method x Recall@1/5/10
+    and Top-1 recall@5m / @25m (thesis Section 4.1), with the query counts, followed by
+    links to the plots and to the extra ``images`` (``{caption: path}``, linked relative
+    to ``out_dir``). ``top1_recall_at_d.png`` is drawn only when some method has
+    positions. ``sections`` are Markdown blocks placed after the all-queries table and the
+    notes, ``detail_sections`` after the per-condition tables; ``extra`` is
     merged into ``report.json``, which also holds :func:`summary_schema` (``methods``,
     ``per_condition``) and the full ``results``. Every file is written atomically.
     Returns the path of ``report.md``.
@@ -198,5 +205,6 @@ def write_report(
     }
     write_json_atomic(out_dir / "report.json", report)
     md_path = out_dir / "report.md"
-    write_text_atomic(md_path, _markdown(title, panels, plots, links, notes, sections))
+    markdown = _markdown(title, panels, plots, links, notes, sections, detail_sections)
+    write_text_atomic(md_path, markdown)
     return md_path

@@ -31,7 +31,13 @@ from semloc.reporting.pipeline_report import (
 from semloc.reporting.spread import aggregate_summaries, format_spread
 from semloc.retrieval.search import load_results
 
-COLUMNS = (("recall@n", "1"), ("recall@n", "5"), ("recall@n", "10"), ("top1_recall@d", "25"))
+COLUMNS = (
+    ("recall@n", "1"),
+    ("recall@n", "5"),
+    ("recall@n", "10"),
+    ("top1_recall@d", "5"),
+    ("top1_recall@d", "25"),
+)
 
 
 def _means(methods: Mapping[str, Mapping]) -> dict:
@@ -43,7 +49,7 @@ def _means(methods: Mapping[str, Mapping]) -> dict:
 
 
 def _table(methods: Mapping[str, Mapping]) -> list[str]:
-    header = ["R@1", "R@5", "R@10", "Top-1 recall@25m"]
+    header = ["R@1", "R@5", "R@10", "Top-1 recall@5m", "Top-1 recall@25m"]
     lines = ["| method | " + " | ".join(header) + " |", "|---" * (1 + len(header)) + "|"]
     for name, groups in methods.items():
         cells = [format_spread(groups.get(g, {}).get(k)) for g, k in COLUMNS]
@@ -139,17 +145,16 @@ def runs_markdown(report: Mapping, variants: list[int] | None = None) -> str:
         "## All test queries",
         "",
         *_table(report["methods"]),
+        "",
+        gains_markdown(report["gains"], "Gains of the hybrids (points, mean over runs)"),
     ]
     for entry in report.get("variants", []):
         lines += ["", f"## Split variant {entry['variant']} (all its test queries)", ""]
         lines += _table(entry["methods"])
     for cond, entry in report["per_condition"].items():
         lines += ["", f"## {cond}", "", *_table(entry["methods"])]
-    lines += [
-        "",
-        gains_markdown(report["gains"], "Gains of the hybrids (points, mean over runs)"),
-        "",
-    ]
+    title = "Gains per condition (points, mean over runs)"
+    lines += ["", gains_markdown(report["gains"], title, conditions=True), ""]
     lines += ["## Per-run reports", ""]
     lines += [f"- {label}: [{p}]({p})" for label, p in report["per_run_reports"].items()]
     return "\n".join(lines) + "\n"
