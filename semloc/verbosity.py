@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import warnings
+from typing import cast
 
 ENV = "SEMLOC_LOG"
 LIGHTNING_LOGGERS = ("lightning.pytorch", "lightning.fabric", "lightning")
@@ -36,9 +37,15 @@ def is_verbose() -> bool:
 
 
 def apply() -> None:
-    """Hide Lightning's info lines and warnings unless verbose (idempotent)."""
-    if _verbose:
-        return
+    """Hide Lightning's info lines and warnings unless verbose; when verbose, show them at
+    the level Lightning itself sets on import (INFO). Idempotent."""
+    level = logging.INFO if _verbose else logging.WARNING
     for name in LIGHTNING_LOGGERS:
-        logging.getLogger(name).setLevel(logging.WARNING)
-    warnings.filterwarnings("ignore", module=_LIGHTNING_MODULES)
+        logging.getLogger(name).setLevel(level)
+    filters = cast(list, warnings.filters)  # a list, typed as a sequence
+    ours = [f for f in filters if getattr(f[3], "pattern", f[3]) == _LIGHTNING_MODULES]
+    if _verbose:
+        for entry in ours:
+            filters.remove(entry)
+    elif not ours:
+        warnings.filterwarnings("ignore", module=_LIGHTNING_MODULES)
