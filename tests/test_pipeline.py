@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import one_line_error
 
 from semloc.cli import main
 from semloc.data.images import load_rgb
@@ -392,8 +391,12 @@ def test_a_k_beyond_the_test_map_stops_before_any_training(tmp_path, capsys):
     variant.write_text(f"base: {CONFIG}\nevaluation: {{k: 40}}\n")
     out = tmp_path / "run"
     argv = ["pipeline", "--config", str(variant), "--quick", "--out", str(out)]
-    err = one_line_error(capsys, argv, "evaluation.k: 40 is more than the 16 database images")
-    assert "expected at most 16" in err
+    assert main(argv) == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # after the data and split stages'
+    assert last == (
+        "semloc: error: evaluation.k: 40 is more than the 16 database images of the test "
+        "split; expected at most 16"
+    )
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["data", "split"]
 
 
