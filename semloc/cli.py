@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
 from semloc.errors import SemlocInputError
-from semloc.io import NO_SPACE_ERRNOS, no_space
+from semloc.io import NO_SPACE_ERRNOS, claim_output_dir, no_space
 from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
 
 USER_ERROR = 2
+STORES_FOLDER = "a folder of descriptor stores"
 INDEX_KINDS = ("flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat")
 """semloc.retrieval.index.KINDS, spelled out: importing faiss to build the parser would slow
 every command (tests/test_index.py checks that the two agree)."""
@@ -197,7 +198,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     zoo = [m for m in learnt if m not in checkpoints]
     describers = checkpoint_describers(checkpoints, args.segmenter)
     describers |= zoo_describers(zoo, args.segmenter) if zoo else {}
-    out = ensure_writable_dir(Path(args.out))
+    out = claim_output_dir(args.out, "an evaluation report folder")
     report = evaluate_and_report(
         Path(args.data),
         args.methods,
@@ -215,7 +216,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
     if args.merge:
         from semloc.descriptors.shards import merge_shards
 
-        for store in merge_shards(args.merge, ensure_writable_dir(Path(args.out))):
+        for store in merge_shards(args.merge, claim_output_dir(args.out, STORES_FOLDER)):
             print(store)
         return
     if not (args.ckpt and args.data):
@@ -226,7 +227,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
 
     shard = Shard.parse(args.shard) if args.shard else None
     read_checkpoint(Path(args.ckpt), mmap=True)  # a bad checkpoint creates no output folder
-    out = ensure_writable_dir(Path(args.out))
+    out = claim_output_dir(args.out, STORES_FOLDER)
     stores = extract_store(
         args.ckpt,
         args.data,
@@ -407,7 +408,8 @@ def _add_index_commands(sub) -> None:
 def _cmd_pipeline(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_pipeline
 
-    out = ensure_writable_dir(Path(args.out))
+    # a run folder of before the marker holds pipeline_config.json, written first by every run
+    out = claim_output_dir(args.out, "a pipeline run folder", legacy=("pipeline_config.json",))
     records = run_pipeline(args.config, out, quick=args.quick, force=args.force)
     skipped = sum(r["skipped"] for r in records.values())
     print(f"{len(records)} stages ({skipped} unchanged and skipped)")

@@ -149,27 +149,61 @@ def _replace_dir(new: Path, target: Path) -> None:
         shutil.rmtree(aside, ignore_errors=True)
 
 
-def guard_output(path: str | os.PathLike, marker: str, what: str) -> Path:
-    """``path``, if a folder output may replace what is there: nothing, an empty folder, or
-    a folder holding ``marker``, the sidecar that semloc writes into every such output
-    (an index folder's ``index.json``), so semloc wrote it. Anything else (a file, a
-    dataset, any other folder) is a one-line error naming ``path``: a command never
-    deletes what it did not write. ``what`` names the output (``an index folder``).
+def guard_output(
+    path: str | os.PathLike, marker: str | tuple[str, ...], what: str, empty_ok: bool = True
+) -> Path:
+    """``path``, if a folder output may replace what is there: nothing, an empty folder
+    (unless ``empty_ok`` is False), or a folder holding ``marker`` (or one of several),
+    the sidecar that semloc writes into every such output (an index folder's
+    ``index.json``), so semloc wrote it. Anything else (a file, a dataset, any other
+    folder) is a one-line error naming ``path``: a command never deletes what it did not
+    write. ``what`` names the output (``an index folder``).
 
     The folder is read with one listing, so that a concurrent writer replacing it between
     two looks cannot make a semloc output look foreign."""
     target = Path(path)
+    markers = (marker,) if isinstance(marker, str) else marker
     try:
         names: list[str] | None = os.listdir(target)
     except FileNotFoundError:
         return target
     except NotADirectoryError:
         names = None
-    if names is not None and (not names or marker in names):
+    if names is not None and ((empty_ok and not names) or set(markers) & set(names)):
         return target
-    raise SemlocInputError(
-        f"{target}: exists and is not {what} (no {marker}); choose a new or empty folder"
-    )
+    advice = "choose a new or empty folder" if empty_ok else "move it away or choose another output"
+    raise SemlocInputError(f"{target}: exists and is not {what} (no {markers[0]}); {advice}")
+
+
+OUTPUT_MARKER = ".semloc-output"
+"""The marker file of a folder that a semloc command created as its output (``evaluate``,
+``extract``, ``pipeline``, ``map build``'s work folder): what lets a rerun replace the files
+semloc wrote there, and refuses any folder of the user's (:func:`claim_output_dir`)."""
+
+
+def claim_output_dir(
+    path: str | os.PathLike, what: str, legacy: tuple[str, ...] = (), empty_ok: bool = True
+) -> Path:
+    """``path`` as a command's output folder: created with :data:`OUTPUT_MARKER` inside, or
+    an existing folder that holds the marker (semloc's, from an earlier run), an empty one
+    (unless ``empty_ok`` is False) or one with a ``legacy`` sidecar (semloc's outputs
+    written before the marker existed). A folder of anything else is refused in one line
+    (:func:`guard_output`): a command writes only into folders it made, so it never
+    overwrites or deletes a file of the user's. A folder that cannot be written, or a full
+    disk, is one line too."""
+    target = guard_output(path, (OUTPUT_MARKER, *legacy), what, empty_ok)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        marker = target / OUTPUT_MARKER
+        if not marker.is_file():
+            marker.write_text(f"semloc output: {what}\n", encoding="utf-8")
+    except OSError as exc:
+        if exc.errno in NO_SPACE_ERRNOS:
+            raise no_space(target) from None
+        raise SemlocInputError(
+            f"{target}: output folder not writable ({exc.strerror or exc})"
+        ) from None
+    return target
 
 
 def guard_output_file(path: str | os.PathLike, suffixes: Iterable[str], what: str) -> Path:

@@ -22,6 +22,7 @@ from test_zoo import _one_line_error
 from semloc.cli import main
 from semloc.data.table import GeoImageTable
 from semloc.geo import haversine
+from semloc.io import OUTPUT_MARKER
 from semloc.models.netvlad import build_place_recognition_net
 from semloc.training.lightning_cli import Interrupted
 from semloc.zoo.bundle import read_yaml
@@ -137,6 +138,7 @@ def test_an_interrupted_build_resumes_where_it_stopped(photos, tmp_path):
         _build(photos, out, batch_size=2, on_chunk=_sigterm_after_first_chunk(calls))
     assert stopped.value.exit_code == 143 and not out.exists()
     work = tmp_path / "map.partial"
+    assert (work / OUTPUT_MARKER).is_file()  # semloc's: the rerun may resume and delete it
     for method in ("ld", "sd"):
         assert json.loads((work / f"{method}.npy.progress").read_text())["rows_done"] == 2
 
@@ -168,6 +170,18 @@ def test_a_rerun_with_other_models_or_images_starts_over(frames, tmp_path):
     calls.clear()
     _build(photos, out, batch_size=2, ld=DEMO / "ld", on_chunk=lambda d, t: calls.append(d))
     assert calls == [2, 4, 6]
+
+
+def test_a_users_folder_named_like_the_work_folder_is_refused_and_kept(photos, tmp_path, capsys):
+    out, partial = tmp_path / "usermap", tmp_path / "usermap.partial"
+    argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(out), "--k", "3"]
+    partial.mkdir()
+    for files in ({}, {"thesis.tex": "my own work\n"}):  # empty too: a finished build deletes it
+        for name, text in files.items():
+            (partial / name).write_text(text)
+        _one_line_error(capsys, argv, f"{partial}: exists and is not map build's work folder")
+        assert {p.name: p.read_text() for p in partial.iterdir()} == files
+    assert not out.exists()
 
 
 # ------------------------------------------------------------------------ centroids

@@ -653,3 +653,38 @@ def test_pca_export_and_extract_refuse_a_file_that_is_no_checkpoint(
     ):
         _one_line_error(capsys, [*argv, "--out", str(tmp_path / "out")], str(fake), "checkpoint")
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------- output folders semloc did not create
+def _listing(folder: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted(folder.iterdir())}
+
+
+def test_evaluate_refuses_a_users_folder_and_reruns_into_its_own(synthtown_tiny, tmp_path, capsys):
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "report.md").write_text("my own report\n")
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", "thumbnail"]
+    _one_line_error(capsys, [*argv, "--out", str(mine)], str(mine), "not an evaluation report")
+    assert _listing(mine) == {"report.md": "my own report\n"}
+    out = tmp_path / "report"
+    assert main([*argv, "--out", str(out)]) == 0
+    (out / "report.md").unlink()
+    assert main([*argv, "--out", str(out)]) == 0  # its own earlier output: written again
+    assert "thumbnail" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("command", ["extract", "extract --merge", "pipeline"])
+def test_folder_outputs_refuse_a_users_folder(
+    command, pr_checkpoint, synthtown_tiny, tmp_path, capsys
+):
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "report.md").write_text("my own report\n")
+    argv = {
+        "extract": ["extract", "--ckpt", str(pr_checkpoint), "--data", str(synthtown_tiny)],
+        "extract --merge": ["extract", "--merge", str(tmp_path / "shards")],
+        "pipeline": ["pipeline", "--config", str(PIPELINE), "--quick"],
+    }[command]
+    _one_line_error(capsys, [*argv, "--out", str(mine)], str(mine), "choose a new or empty")
+    assert _listing(mine) == {"report.md": "my own report\n"}

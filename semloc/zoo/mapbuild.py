@@ -19,7 +19,9 @@ read unchanged):
   arguments. The stores' metadata holds the models' weights hashes, the segmenter's (SD),
   the image paths and every image's size and modification time, so a rerun with other
   models or changed images starts over instead of reusing stale rows. The bundle is written
-  atomically; the work folder is removed once it is in place.
+  atomically; the work folder is removed once it is in place. The work folder holds
+  semloc's marker file (:data:`~semloc.io.OUTPUT_MARKER`): a ``<out>.partial`` without it
+  is the user's, and is refused rather than resumed or deleted.
 - **Reference population**: Eq. 3.6 normalises distances over a population of queries, and
   a map has none. A seeded sample of up to :data:`REFERENCE_QUERIES` map images stands in
   for them: each is searched in the map with **itself excluded** (``K + 1`` neighbours
@@ -66,7 +68,7 @@ from semloc.data.readers.common import IMAGE_EXTENSIONS
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.store import DescriptorStore, DescriptorStoreWriter, is_complete_store
 from semloc.errors import SemlocInputError
-from semloc.io import write_json_atomic
+from semloc.io import OUTPUT_MARKER, claim_output_dir, guard_output, write_json_atomic
 from semloc.models.netvlad import (
     NetVLAD,
     PlaceRecognitionNet,
@@ -107,6 +109,9 @@ CENTROID_FEATURES_PER_IMAGE, CENTROID_IMAGES = 100, 500
 clustering step (50,000 features)."""
 SEED = 0
 WORK_SUFFIX = ".partial"
+WORK_FOLDER = "map build's work folder"
+"""What the guard calls ``<out>.partial``: semloc's only with :data:`~semloc.io.OUTPUT_MARKER`
+inside, since a finished build deletes it (a user's folder of that name is refused)."""
 PHOTO_FORMATS = ("utm-filenames", "exif-gps")
 """Readers of a bare photo folder (besides a CSV manifest in it)."""
 MODALITIES = {"ld": "rgb", "sd": "segmentation"}
@@ -565,14 +570,13 @@ def build_map(
     out = Path(out)
     work = out.resolve().with_name(out.resolve().name + WORK_SUFFIX)
     check_bundle_target(out)
-    if work.exists() and not work.is_dir():
-        raise SemlocInputError(f"{work}: exists and is not a folder (map build's work folder)")
+    guard_output(work, OUTPUT_MARKER, WORK_FOLDER, empty_ok=False)  # removed when done
     table = read_map_table(images, data, format)
     checked = _check_inputs(table, load_map_models(segmenter, ld, sd), k, w, fit_centroids)
     models = checked.models
     laps("check")
     with _stopping_resumably(work):
-        work.mkdir(parents=True, exist_ok=True)
+        claim_output_dir(work, WORK_FOLDER, empty_ok=False)
         paths = [table.resolve(p) for p in table.paths()]
         for role, plan in checked.plans.items():
             folder = work / "models" / role
