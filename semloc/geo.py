@@ -10,11 +10,34 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from semloc.errors import SemlocInputError
+
+POSITION_RANGE = "finite WGS84 degrees, lat in [-90, 90] and lon in [-180, 180]"
+"""What a position must be, wherever one enters (tables, map rows, EXIF, file names)."""
 EARTH_RADIUS_M = 6_371_008.8  # IUGG mean radius
 WGS84_A = 6_378_137.0
 WGS84_F = 1 / 298.257223563
 WGS84_E2 = WGS84_F * (2 - WGS84_F)
 UTM_K0 = 0.9996
+
+
+def invalid_positions(lat: ArrayLike, lon: ArrayLike) -> NDArray[np.bool_]:
+    """Element-wise: True where ``(lat, lon)`` is not a position (:data:`POSITION_RANGE`):
+    NaN, infinite or out of range. The one position check of semloc: the table's contract
+    (which lets a dataset without GPS have NaN positions throughout), a localizer's map
+    rows and every reader that makes positions (EXIF, ``@``-names) refuse what it marks."""
+    lat, lon = np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
+    return ~ok
+
+
+def check_position(lat: float, lon: float, where: str) -> tuple[float, float]:
+    """``(lat, lon)`` as floats, or a one-line error naming ``where`` (a file) unless it is
+    a position (:func:`invalid_positions`)."""
+    if invalid_positions(lat, lon):
+        raise SemlocInputError(f"{where}: position ({lat}, {lon}): expected {POSITION_RANGE}")
+    return float(lat), float(lon)
 
 
 def haversine(lat1: ArrayLike, lon1: ArrayLike, lat2: ArrayLike, lon2: ArrayLike) -> NDArray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +140,15 @@ def test_read_utm_filenames_photo_folder(tmp_path):
     assert haversine(*t.latlon()[1], *CN_TOWER) < 1.0  # from its UTM fields
     _img(tmp_path / "walk" / "IMG_0001.jpg")  # a photo without a position in its name
     with pytest.raises(SemlocInputError, match=r"IMG_0001\.jpg: not an '@'-convention file"):
+        read_dataset(tmp_path / "walk")
+
+
+@pytest.mark.parametrize(("lat", "lon"), [("999", "2.0"), ("inf", "2.0"), ("45.0", "-181")])
+def test_an_at_name_with_a_position_off_the_globe_is_refused_naming_the_file(tmp_path, lat, lon):
+    name = f"@0543256.96@4178906.70@10@S@{lat}@{lon}@@@@@@@@@.jpg"
+    _img(tmp_path / "walk" / name)
+    needle = rf"walk/{re.escape(name)}: lat/lon: position .* WGS84"
+    with pytest.raises(SemlocInputError, match=needle):
         read_dataset(tmp_path / "walk")
 
 

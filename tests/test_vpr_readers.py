@@ -388,6 +388,27 @@ def test_exif_gps_missing_and_malformed_tags(tmp_path):
         read_exif_gps(folder, role="map")
 
 
+@pytest.mark.parametrize(
+    ("lat", "lon", "needle"),
+    [
+        (_dms(48, 75, 0), _dms(2, 17, 402), "EXIF GPSLatitude"),  # 75 minutes
+        (_dms(48, 51, 750), _dms(2, 17, 402), "EXIF GPSLatitude"),  # 75 seconds
+        (_dms(48, 51, 600), _dms(2, 17, 402), "EXIF GPSLatitude"),  # 60 seconds
+        (_dms(91, 0, 0), _dms(2, 17, 402), "EXIF GPSLatitude"),
+        (_dms(48, 51, 296), _dms(181, 0, 0), "EXIF GPSLongitude"),
+        (_dms(90, 0, 300), _dms(2, 17, 402), "EXIF GPS: position (90.00833"),  # 90°0'30"
+    ],
+)
+def test_exif_gps_parts_out_of_range_are_one_line_naming_the_file(
+    lat, lon, needle, tmp_path, capsys
+):
+    photo = _geo_jpeg(tmp_path / "phone" / "IMG_0001.jpg", lat, "N", lon, "E")
+    assert main(["data", "info", str(photo.parent), "--format", "exif-gps"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{photo}: {needle}" in err, err
+    assert "expected" in err
+
+
 # ------------------------------------------------------------------------ CLI
 def test_data_info_reports_detected_format(tmp_path, capsys):
     root = _paired(tmp_path / "pairs", ["0.png", "1.png"], ["0.png", "1.png"])

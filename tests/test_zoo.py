@@ -244,6 +244,19 @@ def test_the_map_rows_are_the_map_tables_and_a_broken_manifest_is_named(tmp_path
         MapRows.read(broken)
 
 
+@pytest.mark.parametrize("lat", ["nan", "999", "inf", ""])
+def test_a_map_row_without_a_position_is_refused_by_localize(lat, tmp_path, capsys):
+    bundle = _copy(REPO_ZOO / "bundles" / LOCALIZER, tmp_path)
+    manifest = bundle / "map" / "manifest.csv"
+    lines = manifest.read_text().splitlines()
+    cells = lines[3].split(",")
+    cells[lines[0].split(",").index("lat")] = lat
+    manifest.write_text("\n".join([*lines[:3], ",".join(cells), *lines[4:]]) + "\n")
+    write_checksums(bundle)  # a consistent bundle: only the position is wrong
+    argv = ["localize", "--bundle", str(bundle), "--json", str(OVERCAST)]
+    _one_line_error(capsys, argv, f"{manifest}: row 2", "a localizer's map needs finite WGS84")
+
+
 def test_a_model_of_another_descriptor_dim_is_refused_by_the_index(tmp_path):
     bundle = _copy(find_card(LOCALIZER).bundle_folder(), tmp_path)
     tiny = load(TINY)

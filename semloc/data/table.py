@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from semloc.errors import SemlocInputError
+from semloc.geo import POSITION_RANGE, invalid_positions
 from semloc.io import read_json_sidecar, write_text_atomic
 
 REQUIRED_COLUMNS = ("path", "traversal", "role", "lat", "lon", "frame", "split")
@@ -149,10 +150,10 @@ class GeoImageTable:
             raise SemlocInputError(f"{src}: lat or lon missing (NaN) in rows {_rows(half)}")
         if self.positives is None and (~has).any():
             raise SemlocInputError(f"{src}: lat/lon are NaN in rows {_rows(~has)}")
-        bad = has & ((np.abs(lat) > 90) | (np.abs(lon) > 180))
+        bad = has & invalid_positions(lat, lon)
         if bad.any():
             raise SemlocInputError(
-                f"{src}: coordinates out of range (lat in [-90, 90], lon in [-180, 180] degrees) "
+                f"{src}: coordinates out of range or infinite (expected {POSITION_RANGE}) "
                 f"in rows {_rows(bad)}"
             )
 

@@ -6,7 +6,9 @@ manifest. Loading it as one imports pandas, 0.2-0.3 s of a ``semloc localize`` c
 start on this CPU (``benchmarks/results/cold_start.json``), while an answer needs only
 each map image's path and position. :class:`MapRows` reads those three columns with the
 csv module, and builds the whole table only when something asks for it (evaluation,
-export: :meth:`MapRows.table`).
+export: :meth:`MapRows.table`). Every row's position is checked as the table checks it
+(:func:`semloc.geo.invalid_positions`), and unlike a dataset's table a map has no row
+without one: the position of a map image is a localizer's answer.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from semloc.errors import SemlocInputError
+from semloc.geo import POSITION_RANGE, invalid_positions
 
 if TYPE_CHECKING:
     from semloc.data.table import GeoImageTable
@@ -41,6 +44,19 @@ class MapRows:
     manifest: Path | None = None
     _table: GeoImageTable | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        """Refuse a row without a position (NaN, infinite, out of range), naming its file:
+        a localizer would answer it as where a query was taken."""
+        bad = invalid_positions(self.lat, self.lon)
+        if bad.any():
+            i = int(np.argmax(bad))
+            table = self._table
+            where = self.manifest or (table.source if table is not None else "map rows")
+            raise SemlocInputError(
+                f"{where}: row {i} ({self.paths[i]!r}) has position ({self.lat[i]}, "
+                f"{self.lon[i]}): a localizer's map needs {POSITION_RANGE} for every image"
+            )
+
     def __len__(self) -> int:
         return len(self.paths)
 
@@ -53,10 +69,10 @@ class MapRows:
     @classmethod
     def read(cls, manifest: Path) -> MapRows:
         """``path``, ``lat`` and ``lon`` of a manifest written by ``GeoImageTable.save``
-        (an empty position is NaN, as the table reads it); a one-line error naming the
-        file otherwise."""
+        (an empty position is NaN, as the table reads it, and refused); a one-line error
+        naming the file otherwise. A UTF-8 byte-order mark is skipped, as pandas skips it."""
         try:
-            with manifest.open(newline="", encoding="utf-8") as handle:
+            with manifest.open(newline="", encoding="utf-8-sig") as handle:
                 reader = csv.DictReader(handle)
                 missing = [c for c in COLUMNS if c not in (reader.fieldnames or ())]
                 if missing:

@@ -15,7 +15,9 @@ The table is one traversal named after the folder, every row of role ``role``
 (``database`` by default: a map; ``query`` for photos to localize), frames in name
 order. An image without GPS tags is an error naming the first such file, unless
 ``skip_without_gps`` (they are then left out, with a logged warning); malformed GPS
-tags are always an error. :func:`exif_position` reads one file's position.
+tags (a negative part, minutes or seconds of 60 or more, degrees above 90 / 180, a sum
+outside the globe) are always an error naming the file. :func:`exif_position` reads one
+file's position.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from PIL import ExifTags, Image
 from semloc.data.readers.common import list_images, relative_posix, require_dataset_dir
 from semloc.data.table import ROLES, GeoImageTable
 from semloc.errors import SemlocInputError
+from semloc.geo import check_position
 
 log = logging.getLogger(__name__)
 
@@ -44,17 +47,23 @@ def _exif(path: Path) -> Image.Exif:
 
 
 def _degrees(gps: dict, value_tag: int, ref_tag: int, refs: str, path: Path) -> float:
-    """Signed decimal degrees of a DMS tag; ``refs`` is "NS" or "EW" (the second negative)."""
+    """Signed decimal degrees of a DMS tag; ``refs`` is "NS" or "EW" (the second negative).
+
+    Each part is checked, not just the sum: 48°75' or 48°51'75" is no position a receiver
+    writes (a corrupt or hand-edited tag), and the sum alone would hide it as 49.25°."""
     name = GPS(value_tag).name
     ref = str(gps.get(ref_tag, "")).strip("\x00 ").upper()
+    most = 90 if refs == "NS" else 180
     try:
         d, m, s = (float(v) for v in gps[value_tag])
     except (TypeError, ValueError, ZeroDivisionError):
         d = m = s = math.nan
-    if not all(math.isfinite(v) and v >= 0 for v in (d, m, s)) or ref not in list(refs):
+    finite = all(math.isfinite(v) and v >= 0 for v in (d, m, s))
+    if not (finite and d <= most and m < 60 and s < 60) or ref not in list(refs):
         raise SemlocInputError(
             f"{path}: EXIF {name} {gps[value_tag]!r} / {GPS(ref_tag).name} {ref!r}: expected "
-            f"three non-negative rationals (degrees, minutes, seconds) and {' or '.join(refs)}"
+            f"three non-negative rationals (degrees <= {most}, minutes < 60, seconds < 60) "
+            f"and {' or '.join(refs)}"
         )
     value = d + m / 60 + s / 3600
     return -value if ref == refs[1] else value
@@ -66,10 +75,9 @@ def _position(gps: dict, path: Path) -> tuple[float, float] | None:
         return None
     if not all(has):
         raise SemlocInputError(f"{path}: EXIF GPS has only one of GPSLatitude, GPSLongitude")
-    return (
-        _degrees(gps, GPS.GPSLatitude, GPS.GPSLatitudeRef, "NS", path),
-        _degrees(gps, GPS.GPSLongitude, GPS.GPSLongitudeRef, "EW", path),
-    )
+    lat = _degrees(gps, GPS.GPSLatitude, GPS.GPSLatitudeRef, "NS", path)
+    lon = _degrees(gps, GPS.GPSLongitude, GPS.GPSLongitudeRef, "EW", path)
+    return check_position(lat, lon, f"{path}: EXIF GPS")  # 90°0'30" passes each part's check
 
 
 def exif_position(path: str | Path) -> tuple[float, float] | None:

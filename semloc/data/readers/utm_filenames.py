@@ -36,7 +36,7 @@ from semloc.data.readers.common import (
 )
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.geo import utm_to_wgs84
+from semloc.geo import check_position, utm_to_wgs84
 
 FIELDS = (
     "utm_east",
@@ -98,9 +98,10 @@ def utm_filename_fields(name: str) -> dict:
 
 
 def fields_latlon(fields: dict, name: str) -> tuple[float, float]:
-    """WGS84 lat/lon of parsed fields: from the name's lat/lon, else from its UTM fields."""
+    """WGS84 lat/lon of parsed fields: from the name's lat/lon, else from its UTM fields;
+    either checked (:func:`~semloc.geo.check_position`), naming the file."""
     if not (np.isnan(fields["lat"]) or np.isnan(fields["lon"])):
-        return fields["lat"], fields["lon"]
+        return check_position(fields["lat"], fields["lon"], f"{name}: lat/lon")
     zone, letter = fields["utm_zone"], fields["utm_letter"]
     if zone is None or not 1 <= zone <= 60 or len(letter) != 1 or letter not in ZONE_LETTERS:
         raise SemlocInputError(
@@ -108,7 +109,7 @@ def fields_latlon(fields: dict, name: str) -> tuple[float, float]:
             f"latitude band letter C..X) in the name, cannot place it"
         )
     lat, lon = utm_to_wgs84(fields["utm_east"], fields["utm_north"], zone, northern=letter >= "N")
-    return float(lat), float(lon)
+    return check_position(float(lat), float(lon), f"{name}: UTM east/north")
 
 
 def has_utm_names(folder: Path) -> bool:
@@ -150,7 +151,7 @@ def read_utm_filenames(root: str | Path, split: str = "test") -> GeoImageTable:
     for folder, role in folders.items():
         for frame, path in enumerate(list_images(base / folder, recursive=bool(folder))):
             fields = utm_filename_fields(path.name)
-            lat, lon = fields_latlon(fields, path.name)
+            lat, lon = fields_latlon(fields, str(path))
             records.append(
                 {
                     "path": relative_posix(path, root),
