@@ -8,7 +8,6 @@ with code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -16,7 +15,7 @@ from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
 from semloc.errors import SemlocInputError
-from semloc.io import NO_SPACE_ERRNOS, claim_output_dir, no_space
+from semloc.io import NO_SPACE_ERRNOS, claim_output_dir, json_text, no_space
 from semloc.training.lightning_cli import LIGHTNING_COMMANDS, Interrupted, run_lightning_cli
 
 USER_ERROR = 2
@@ -151,7 +150,7 @@ def _cmd_data_info(args: argparse.Namespace) -> None:
         "traversals": table.counts(),
     }
     if args.json:
-        print(json.dumps(info, indent=2))
+        print(json_text(info, indent=2))
         return
     from rich.console import Console
     from rich.table import Table
@@ -172,7 +171,7 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
     table = GeoImageTable.load(args.path)
     table = assign_geographic_splits(table, gap_m=args.gap, variant=args.variant, by=args.by)
     table.save(Path(table.source))
-    print(json.dumps(split_summary(table)))
+    print(json_text(split_summary(table)))
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
@@ -366,7 +365,11 @@ def _cmd_index_search(args: argparse.Namespace) -> None:
             "queries": queries.paths,
             "database": index.meta["paths"],
             "indices_k_by_m": found.indices.T.tolist(),
-            "distances_k_by_m": found.distances.T.tolist(),
+            # null where an approximate index found fewer than k neighbours (index -1):
+            # JSON has no infinity
+            "distances_k_by_m": [
+                [d if math.isfinite(d) else None for d in row] for row in found.distances.T.tolist()
+            ],
         },
     )
     print(f"top-{args.k} of {len(queries)} queries: {args.out}")

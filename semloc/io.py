@@ -232,6 +232,13 @@ def write_text_atomic(target: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(target, text.encode("utf-8"))
 
 
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """``obj`` as strict JSON, for the answers commands print, serve and write: a NaN or
+    infinite number is a ``ValueError`` (a bug to fix), never Python's default ``NaN`` /
+    ``Infinity`` tokens, which are not JSON and which other parsers refuse."""
+    return json.dumps(obj, indent=indent, allow_nan=False)
+
+
 def write_json_atomic(target: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented, key-sorted JSON to ``target`` atomically."""
     write_text_atomic(target, json.dumps(obj, indent=2, sort_keys=True) + "\n")

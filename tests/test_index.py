@@ -242,6 +242,24 @@ def test_cli_builds_and_searches_mmap_with_params(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and needle in err, err
 
 
+def test_index_search_results_are_json_without_infinities(tmp_path):
+    store = _store(tmp_path / "db", _clustered(200, 16))
+    out, found = tmp_path / "idx", tmp_path / "found.json"
+    build = ["index", "build", "--store", str(store.path), "--out", str(out), "--kind", "ivfflat"]
+    assert main([*build, "--params", "nlist=4,nprobe=1"]) == 0
+    search = ["index", "search", "--index", str(out), "--queries", str(store.path), "--k", "200"]
+    assert main([*search, "--out", str(found)]) == 0
+
+    def not_json(token: str) -> None:
+        raise AssertionError(f"{token} is not JSON")
+
+    hits = json.loads(found.read_text(), parse_constant=not_json)
+    indices, distances = np.array(hits["indices_k_by_m"]), hits["distances_k_by_m"]
+    missing = indices == -1  # one probed list of four: most of the 200 are not found
+    assert missing.any() and (~missing).any()
+    assert [[d is None for d in row] for row in distances] == missing.tolist()
+
+
 def test_cli_index_kinds_match_the_library():
     assert INDEX_KINDS == KINDS
 

@@ -8,11 +8,10 @@ which the ``semloc`` entry point prints as one line (exit code 2).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from semloc.errors import SemlocInputError
-from semloc.io import guard_output_file
+from semloc.io import guard_output_file, json_text
 
 VIZ_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")  # what matplotlib's Agg figure writes
 
@@ -103,7 +102,7 @@ def _cmd_localize(args: argparse.Namespace) -> None:
         draw_localizations(localizer, queries, results, names, args.viz)
     if args.json:
         found = [r.as_dict() for r in results]
-        print(json.dumps(found[0] if len(found) == 1 else found, indent=2))
+        print(json_text(found[0] if len(found) == 1 else found, indent=2))
         return
     for path, result in zip(args.images, results, strict=True):
         _print_table(path, result)
@@ -120,7 +119,7 @@ def _cmd_zoo_list(args: argparse.Namespace) -> None:
 
     cards = [card.summary() for card in list_cards(args.zoo)]
     if args.json:
-        print(json.dumps(cards, indent=2))
+        print(json_text(cards, indent=2))
         return
     from rich.console import Console
     from rich.table import Table

@@ -51,6 +51,7 @@ from typing import Any
 from aiohttp import web
 
 from semloc.errors import SemlocInputError, check_fields, integer
+from semloc.io import json_text
 from semloc.zoo.localizer import Localizer
 
 MAX_PENDING = 32
@@ -71,7 +72,7 @@ Query = tuple[str | bytes, int | None]
 
 
 def _error(status: int, message: str, headers: dict[str, str] | None = None) -> web.Response:
-    return web.json_response({"error": message}, status=status, headers=headers)
+    return web.json_response({"error": message}, status=status, headers=headers, dumps=json_text)
 
 
 def _http_error(request: web.Request, exc: web.HTTPException) -> web.Response:
@@ -193,15 +194,14 @@ async def _localize(request: web.Request) -> web.Response:
         found = await loop.run_in_executor(
             request.app[WORKER], localize_to_json, localizer, image, k
         )
-    return web.json_response(found)
+    return web.json_response(found, dumps=json_text)
 
 
 async def _healthz(request: web.Request) -> web.Response:
     """``GET /healthz``: the bundle is loaded (answered by the event loop, never queued)."""
     localizer = request.app[LOCALIZER]
-    return web.json_response(
-        {"status": "ok", "bundle": localizer.spec["name"], "images_in_map": len(localizer.map_rows)}
-    )
+    health = {"status": "ok", "bundle": localizer.spec["name"]}
+    return web.json_response(health | {"images_in_map": len(localizer.map_rows)}, dumps=json_text)
 
 
 def localization_worker() -> ThreadPoolExecutor:
