@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -544,12 +546,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _reader_gone() -> int:
+    """Exit code 141 (as a command killed by SIGPIPE) for a stdout whose reader went away,
+    without a traceback: stdout is pointed at /dev/null so that the interpreter's last
+    flush of what is still buffered cannot fail again at exit (the idiom of the Python
+    documentation, "Note on SIGPIPE")."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    return 128 + signal.SIGPIPE
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``semloc`` console script; returns the exit code.
 
     A fit (``semloc fit``, a pipeline's training stage) stopped by SIGTERM or SIGINT saves
     ``last.ckpt`` and ends with one line and exit code 143 / 130; SIGINT elsewhere
-    exits 130 too. A full disk is one line naming the path and the free space, exit 2."""
+    exits 130 too. A full disk is one line naming the path and the free space, exit 2. A
+    reader that closes stdout early (``semloc data info --json | head -1``) ends the command
+    quietly (:func:`_reader_gone`)."""
     words = list(sys.argv[1:] if argv is None else argv)
     try:
         if words and words[0] in LIGHTNING_COMMANDS:
@@ -557,6 +571,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         args = build_parser().parse_args(argv)
         args.func(args)
+        sys.stdout.flush()  # a closed pipe fails here, not at exit, where it would be a warning
+    except BrokenPipeError:
+        return _reader_gone()
     except SemlocInputError as exc:
         print(f"semloc: error: {exc}", file=sys.stderr)
         return USER_ERROR

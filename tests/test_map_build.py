@@ -7,8 +7,10 @@ line, and interruptions by a real SIGTERM.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import signal
 from pathlib import Path
 
@@ -182,6 +184,23 @@ def test_a_users_folder_named_like_the_work_folder_is_refused_and_kept(photos, t
         _one_line_error(capsys, argv, f"{partial}: exists and is not map build's work folder")
         assert {p.name: p.read_text() for p in partial.iterdir()} == files
     assert not out.exists()
+
+
+def test_a_full_disk_while_writing_the_bundle_is_one_line_and_resumable(photos, tmp_path, capsys):
+    out = tmp_path / "map"
+    argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(out), "--k", "3"]
+
+    def disk_full(*args, **kwargs):  # the copy of the model bundles into the new bundle
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(shutil, "copy2", disk_full)
+        assert main(argv) == 2
+    *progress, error = capsys.readouterr().err.strip().splitlines()  # the bar, then one line
+    assert error.startswith(f"semloc: error: {out}: no space left on device (")
+    assert "MB free in" in error and not any("Traceback" in line for line in progress)
+    assert not out.exists() and (tmp_path / "map.partial" / OUTPUT_MARKER).is_file()
+    assert main(argv) == 0  # the rerun finishes from the stored descriptors
 
 
 # ------------------------------------------------------------------------ centroids

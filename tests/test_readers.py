@@ -13,6 +13,7 @@ import pytest
 import scipy.io
 from PIL import Image
 
+from semloc.cli import main
 from semloc.data.readers import READERS, detect_format, read_dataset, utm_filename_fields
 from semloc.data.readers.common import interpolate_track, list_images
 from semloc.data.readers.malaga import read_malaga_downtown, read_malaga_streetview
@@ -201,6 +202,17 @@ def test_vprbench_fixture_positives_and_errors(tmp_path):
     (tmp_path / "range" / "ground_truth.csv").unlink()
     with pytest.raises(SemlocInputError, match="ground_truth.csv: ground-truth file not found"):
         read_vprbench(tmp_path / "range")
+
+
+def test_vprbench_ground_truth_with_a_bom_is_read_and_latin1_is_one_line(tmp_path, capsys):
+    gt = "query_index,positive_ref_indices\n0,0 1\n"
+    root = _vprbench(tmp_path / "excel", "")
+    (root / "ground_truth.csv").write_bytes(b"\xef\xbb\xbf" + gt.encode())  # as Excel saves it
+    assert read_vprbench(root).positives["query/0000.jpg"] == ["ref/0000.jpg", "ref/0001.jpg"]
+    (root / "ground_truth.csv").write_bytes((gt + "2,2 # café\n").encode("latin-1"))
+    assert main(["data", "info", str(root)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "ground_truth.csv: not a readable UTF-8 CSV" in err, err
 
 
 # ----------------------------------------------------- Malaga Streetview (.mat)

@@ -606,6 +606,23 @@ def test_index_build_on_a_full_disk_is_one_line_and_keeps_the_old_index(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["db.json", "db.npy", "index"]
 
 
+def test_an_export_on_a_full_disk_is_one_line_and_leaves_nothing(
+    pr_checkpoint, tmp_path, capsys, monkeypatch
+):
+    import safetensors.torch
+
+    def disk_full(*args, **kwargs):  # what its Rust writer raised on a full tmpfs here
+        raise safetensors.SafetensorError(
+            "Error while serializing: I/O error: No space left on device (os error 28)"
+        )
+
+    monkeypatch.setattr(safetensors.torch, "save_file", disk_full)
+    out = tmp_path / "bundle"
+    argv = ["export", "--ckpt", str(pr_checkpoint), "--out", str(out)]
+    _one_line_error(capsys, argv, f"{out}: no space left on device (", "MB free in")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_synthtown_generation_on_a_full_disk_is_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(Image.Image, "save", _disk_full)
     out = tmp_path / "st"
@@ -637,7 +654,7 @@ def test_a_corrupt_positives_file_is_one_line(synthtown_tiny, tmp_path, capsys, 
     _one_line_error(capsys, ["data", "info", str(folder)], needle)
 
 
-@pytest.mark.parametrize("content", [b"not a checkpoint\n", b"pickle"])
+@pytest.mark.parametrize("content", [b"not a checkpoint\n", b"hello world\n", b"pickle"])
 def test_pca_export_and_extract_refuse_a_file_that_is_no_checkpoint(
     synthtown_tiny, tmp_path, capsys, content
 ):
@@ -688,3 +705,17 @@ def test_folder_outputs_refuse_a_users_folder(
     }[command]
     _one_line_error(capsys, [*argv, "--out", str(mine)], str(mine), "choose a new or empty")
     assert _listing(mine) == {"report.md": "my own report\n"}
+
+
+# -------------------------------------------------------------------- the standard streams
+def test_a_reader_that_closes_stdout_ends_the_command_quietly(synthtown_tiny):
+    read, write = os.pipe()
+    os.close(read)  # as `| head -1` has, once it has read its line
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    argv = [sys.executable, "-m", "semloc", "data", "info", str(synthtown_tiny), "--json"]
+    try:
+        done = subprocess.run(argv, stdout=write, stderr=subprocess.PIPE, cwd=REPO, env=env)
+    finally:
+        os.close(write)
+    assert done.returncode == 128 + signal.SIGPIPE
+    assert done.stderr == b""

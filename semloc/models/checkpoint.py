@@ -28,8 +28,9 @@ def read_checkpoint(path: Path, mmap: bool = False) -> dict[str, Any]:
             f"{path}: not a checkpoint of tensors and plain values (a pickle of other "
             "objects, or not a torch file); not unpickled"
         ) from None
-    except (RuntimeError, EOFError, ValueError, OSError) as exc:
-        reason = " ".join(str(exc).split())[:200]
+    except Exception as exc:  # noqa: BLE001 - garbage makes the unpickler raise anything
+        # (text starting with 'h' or 'g' is a memo lookup: KeyError; others IndexError, ...)
+        reason = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
         raise SemlocInputError(f"{path}: not a readable checkpoint ({reason})") from None
     if not isinstance(saved, dict) or "state_dict" not in saved:
         raise SemlocInputError(f"{path}: not a Lightning checkpoint (no state_dict)")

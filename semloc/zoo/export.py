@@ -34,7 +34,7 @@ from torch import nn
 from semloc import __version__
 from semloc.descriptors.handcrafted import descriptor_dim
 from semloc.errors import SemlocInputError
-from semloc.io import write_json_atomic
+from semloc.io import NO_SPACE_ERRNOS, no_space, write_json_atomic
 from semloc.models.checkpoint import read_checkpoint
 from semloc.reporting.tensorboard import logged_scalars
 from semloc.zoo.architectures import Architecture, architecture_of, build_network
@@ -259,10 +259,8 @@ def export_network(
         "source": source or {},
         "created_with": f"semloc {__version__}",
     }
-    from safetensors.torch import save_file
-
     with writing_bundle(out) as tmp:
-        save_file(state, str(tmp / WEIGHTS_FILE), metadata={"format": MODEL_FORMAT})
+        _save_weights(state, tmp / WEIGHTS_FILE, Path(out))
         spec["weights"]["sha256"] = sha256_file(tmp / WEIGHTS_FILE)
         if onnx:  # of the network as loaded back, with the stored (maybe rounded) weights
             from semloc.zoo.onnx_export import export_onnx
@@ -274,6 +272,21 @@ def export_network(
         write_json_atomic(tmp / METRICS_FILE, plain(metrics or {}))
         write_yaml(tmp / TRAINING_FILE, training or {})
     return out
+
+
+def _save_weights(state: dict[str, torch.Tensor], path: Path, out: Path) -> None:
+    """safetensors' ``save_file``, a full disk as one line naming the bundle ``out``: its
+    Rust writer reports ENOSPC / EDQUOT as a ``SafetensorError`` ("... (os error 28)"),
+    which the OSError handlers of :func:`semloc.io.atomic_dir` do not see."""
+    from safetensors import SafetensorError
+    from safetensors.torch import save_file
+
+    try:
+        save_file(state, str(path), metadata={"format": MODEL_FORMAT})
+    except SafetensorError as exc:
+        if any(f"(os error {code})" in str(exc) for code in NO_SPACE_ERRNOS):
+            raise no_space(out) from None
+        raise
 
 
 def export_checkpoint(

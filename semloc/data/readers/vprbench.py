@@ -42,11 +42,16 @@ def _parse_index(text: str, limit: int, gt: Path, line: int, what: str) -> int:
 
 
 def read_ground_truth(gt: Path, n_query: int, n_ref: int) -> dict[int, list[int]]:
-    """``{query index: [ref indices]}`` from a ``ground_truth.csv``, every index checked."""
+    """``{query index: [ref indices]}`` from a ``ground_truth.csv``, every index checked.
+    The file is UTF-8, with or without the byte-order mark spreadsheet programs write;
+    any other encoding is one line naming it."""
     if not gt.is_file():
         raise SemlocInputError(f"{gt}: ground-truth file not found")
-    with gt.open(newline="") as f:
-        rows = list(csv.reader(f))
+    try:
+        with gt.open(newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise SemlocInputError(f"{gt}: not a readable UTF-8 CSV file ({exc})") from None
     if not rows or [c.strip() for c in rows[0]] != HEADER:
         raise SemlocInputError(f"{gt}: expected the header {','.join(HEADER)}")
     out: dict[int, list[int]] = {}
