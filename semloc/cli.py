@@ -488,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
         "without --hybrid, fuses the two learnt --methods (LD first, SD second)",
     )
     p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
-    p.add_argument("--seed", type=int, default=0, help="seed of the validation half")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the validation half")
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")
     p.set_defaults(func=_cmd_evaluate)

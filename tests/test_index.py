@@ -203,7 +203,12 @@ def test_mmap_load_searches_like_ram_load(tmp_path, kind, params):
         ("ivfsq8", {"nlist": 0}, "nlist=0 must be >= 1"),
         ("ivfpq", {"m": 8, "refine": -1}, "refine=-1 must be >= 0"),
         ("ivfpq", {"m": 8, "nbits": 17}, "nbits=17 must be between 1 and 16"),
-        ("hnsw", {"M": 0}, "M=0 must be >= 1"),
+        ("hnsw", {"M": 0}, "M=0 must be between 2 and 256"),
+        ("hnsw", {"M": 1}, "M=1 must be between 2 and 256"),  # faiss would segfault
+        ("hnsw", {"M": 2**40}, "M=1099511627776 must be between 2 and 256"),
+        ("hnsw", {"M": 100_000}, "M=100000 must be between 2 and 256"),  # 800 kB per vector
+        ("hnsw", {"efConstruction": 2**31}, "efConstruction=2147483648 must be between 1 and"),
+        ("hnsw", {"efSearch": 2**31}, "efSearch=2147483648 must be between 1 and 65536"),
         ("ivfsq8", {"m": 8}, "unknown parameter(s) m"),
         ("ivfflat", {"nlist": 200}, "too few to train nlist=200"),
     ],
@@ -240,6 +245,16 @@ def test_cli_builds_and_searches_mmap_with_params(tmp_path, capsys):
         assert main([*build, "--kind", "ivfflat", "--params", bad]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and needle in err, err
+
+
+def test_cli_refuses_hnsw_parameters_faiss_cannot_take_in_one_line(tmp_path, capsys):
+    store = _store(tmp_path / "db", _clustered(50, 8))
+    build = ["index", "build", "--store", str(store.path), "--out", str(tmp_path / "idx")]
+    for params in ("M=99999999999", "M=1", "efSearch=4294967296"):
+        assert main([*build, "--kind", "hnsw", "--params", params]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"hnsw index: {params} must be between" in err, err
+    assert not (tmp_path / "idx").exists()
 
 
 def test_index_search_results_are_json_without_infinities(tmp_path):

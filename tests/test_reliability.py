@@ -360,6 +360,7 @@ def pr_checkpoint(tmp_path_factory, save_untrained_checkpoint) -> Path:
         ),
         (["pca", "--ckpt", "c", "--out", "o", "--dim", "0"], "--dim"),
         (["data", "synthtown", "--out", "o", "--seed", "-1"], "--seed"),
+        (["evaluate", "--data", "d", "--out", "o", "--seed", "-1"], "--seed"),
         (["data", "split", "d", "--gap", "-1"], "--gap"),
         (["localize", "--bundle", "b", "x.png", "--k", "0"], "--k"),
         (["export", "--localizer", "--out", "o", "--w", "1.5"], "--w"),
@@ -719,3 +720,11 @@ def test_a_reader_that_closes_stdout_ends_the_command_quietly(synthtown_tiny):
         os.close(write)
     assert done.returncode == 128 + signal.SIGPIPE
     assert done.stderr == b""
+
+
+# ---------------------------------------------------------------- evaluate's options
+def test_evaluate_refuses_a_w_without_a_hybrid(synthtown_tiny, tmp_path, capsys):
+    out = tmp_path / "r"
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", "thumbnail", "--w", "0.3"]
+    _one_line_error(capsys, [*argv, "--out", str(out)], "--w 0.3", "--hybrid")
+    assert not out.exists()

@@ -51,7 +51,12 @@ class HybridRequest:
 def hybrid_requests(
     pairs: Sequence[Sequence[str]], rule: str, w: float | None
 ) -> list[HybridRequest]:
-    """The requests of ``--hybrid LD SD`` pairs, ``--fuse RULE`` and ``--w W``, checked."""
+    """The requests of ``--hybrid LD SD`` pairs, ``--fuse RULE`` and ``--w W``, checked: a
+    ``W`` without a pair to fuse is refused, not ignored."""
+    if w is not None and not pairs:
+        raise SemlocInputError(
+            f"--w {w}: the weight of a hybrid, but there is none; add --hybrid LD SD (or --fuse)"
+        )
     rule = RULE_ALIASES.get(rule, rule)
     if rule not in HYBRID_RULES:
         raise SemlocInputError(f"--fuse: one of eq36, {', '.join(HYBRID_RULES)}; got {rule!r}")

@@ -86,6 +86,19 @@ _SEARCH_PARAMS = {  # query-time knobs
     "ivfsq8": ("nprobe",),
     "ivfflat": ("nprobe",),
 }
+C_INT_MAX = 2**31 - 1
+PARAM_RANGES: dict[str, tuple[int, int]] = {
+    "refine": (0, C_INT_MAX),  # 0: no re-ranking
+    "nbits": (1, 16),
+    # M = 1 crashes faiss (a segfault on the first add); each vector keeps 2 * M links in
+    # the bottom layer, so M = 256 is 2 KB of graph per vector, well past the usual 16..64
+    "M": (2, 256),
+    # a search (construction) holds ef candidates per query: bounded, like M
+    "efSearch": (1, 1 << 16),
+    "efConstruction": (1, 1 << 16),
+}
+"""Bounds of the index parameters; any other parameter is in ``[1, C_INT_MAX]`` (faiss
+takes them as C ints)."""
 STORE_KEYS = ("model_id", "model_hash", "modality", "traversal", "paths", "normalisation")
 """Store sidecar keys copied into the index sidecar (``None`` for a bare array)."""
 INDEX_FILE, SIDECAR_FILE, PCA_FILE = "index.faiss", "index.json", "pca.npz"
@@ -131,7 +144,7 @@ class DescriptorIndex:
                 f"time; expected {', '.join(allowed) or 'none'}"
             )
         new = {**self.meta["params"], **{k: int(v) for k, v in params.items()}}
-        _check_positive(kind, new)
+        _check_ranges(kind, new)
         built = self.meta["params"].get("refine", 0)  # absent before refine existed
         if "refine" in params and (new["refine"] == 0) != (built == 0):
             raise SemlocInputError(
@@ -269,7 +282,7 @@ def build_index(
     list gets 39 training vectors, faiss's minimum without warning) and ``nprobe``; for
     ``"ivfpq"`` also ``m`` (sub-quantisers, must divide the indexed dimension; default its
     largest divisor <= 64), ``nbits`` and ``refine`` (0: none; else re-rank ``refine * k``
-    candidates by exact distance). All are integers >= 1 (``refine`` >= 0). Database
+    candidates by exact distance). All are integers in :data:`PARAM_RANGES`. Database
     rows are streamed into faiss in chunks of bounded size (a memmapped store is never
     read whole); PCA and IVF training use a sample of at most ``256`` vectors per
     centroid (faiss would subsample to that anyway), drawn with a fixed seed.
@@ -337,18 +350,21 @@ def _resolve_params(kind: str, given: dict[str, int], n: int, dim: int) -> dict[
         full.setdefault("nlist", max(1, min(math.isqrt(n), n // 39)))
     if kind == "ivfpq":
         full.setdefault("m", max(d for d in range(1, min(64, dim) + 1) if dim % d == 0))
-    _check_positive(kind, full)
+    _check_ranges(kind, full)
     if kind in IVF_KINDS:
         _check_ivf(kind, full, n, dim)
     return full
 
 
-def _check_positive(kind: str, params: dict[str, int]) -> None:
-    """Every parameter >= 1 (``refine`` >= 0, ``nbits`` <= 16): faiss would abort or hang."""
+def _check_ranges(kind: str, params: dict[str, int]) -> None:
+    """Every parameter within :data:`PARAM_RANGES`, before faiss sees it: out of range,
+    faiss aborts, hangs, crashes, allocates without bound or (past a C int) fails in its
+    bindings with a traceback."""
     for key, value in params.items():
-        low, high = (0 if key == "refine" else 1), (16 if key == "nbits" else None)
-        if value < low or (high is not None and value > high):
-            bounds = f"between {low} and {high}" if high else f">= {low}"
+        low, high = PARAM_RANGES.get(key, (1, C_INT_MAX))
+        if not low <= value <= high:
+            open_ended = high == C_INT_MAX and value < low
+            bounds = f">= {low}" if open_ended else f"between {low} and {high}"
             raise SemlocInputError(f"{kind} index: {key}={value} must be {bounds}")
 
 
