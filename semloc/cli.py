@@ -8,8 +8,9 @@ with code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,11 +19,12 @@ from typing import Any, NoReturn, TypeVar
 from semloc import verbosity
 from semloc.errors import SemlocInputError
 from semloc.fit.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
-from semloc.io import NO_SPACE_ERRNOS, ensure_writable_dir, no_space
+from semloc.io import NO_SPACE_ERRNOS, claim_output_dir, ensure_writable_dir, json_text, no_space
 from semloc.signals import Interrupted
 
 USER_ERROR = 2
 VERBOSE_FLAG = "--verbose"
+STORES_FOLDER = "a folder of descriptor stores"
 INDEX_KINDS = ("flat", "hnsw", "ivfpq", "ivfsq8", "ivfflat")
 """semloc.retrieval.index.KINDS, spelled out: importing faiss to build the parser would slow
 every command (tests/test_index.py checks that the two agree)."""
@@ -137,7 +139,7 @@ def _cmd_data_info(args: argparse.Namespace) -> None:
         "traversals": table.counts(),
     }
     if args.json:
-        print(json.dumps(info, indent=2))
+        print(json_text(info, indent=2))
         return
     from rich.console import Console
     from rich.table import Table
@@ -158,7 +160,7 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
     table = GeoImageTable.load(args.path)
     table = assign_geographic_splits(table, gap_m=args.gap, variant=args.variant, by=args.by)
     table.save(Path(table.source))
-    print(json.dumps(split_summary(table)))
+    print(json_text(split_summary(table)))
 
 
 def _add_data_commands(sub) -> None:
@@ -243,7 +245,7 @@ def _add_evaluate_command(sub) -> None:
         "without --hybrid, fuses the two learnt --methods (LD first, SD second)",
     )
     p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
-    p.add_argument("--seed", type=int, default=0, help="seed of the validation half")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the validation half")
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")
     p.set_defaults(func=_cmd_evaluate)
@@ -253,7 +255,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
     if args.merge:
         from semloc.descriptors.shards import merge_shards
 
-        for store in merge_shards(args.merge, ensure_writable_dir(Path(args.out))):
+        for store in merge_shards(args.merge, claim_output_dir(args.out, STORES_FOLDER)):
             print(store)
         return
     if not (args.ckpt and args.data):
@@ -264,7 +266,7 @@ def _cmd_extract(args: argparse.Namespace) -> None:
 
     shard = Shard.parse(args.shard) if args.shard else None
     read_checkpoint(Path(args.ckpt), mmap=True)  # a bad checkpoint creates no output folder
-    out = ensure_writable_dir(Path(args.out))
+    out = claim_output_dir(args.out, STORES_FOLDER)
     stores = extract_store(
         args.ckpt,
         args.data,
@@ -445,7 +447,11 @@ def _cmd_index_search(args: argparse.Namespace) -> None:
             "queries": queries.paths,
             "database": index.meta["paths"],
             "indices_k_by_m": found.indices.T.tolist(),
-            "distances_k_by_m": found.distances.T.tolist(),
+            # null where an approximate index found fewer than k neighbours (index -1):
+            # JSON has no infinity
+            "distances_k_by_m": [
+                [d if math.isfinite(d) else None for d in row] for row in found.distances.T.tolist()
+            ],
         },
     )
     print(f"top-{args.k} of {len(queries)} queries: {args.out}")
@@ -487,7 +493,8 @@ def _add_index_commands(sub) -> None:
 def _cmd_pipeline(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_pipeline
 
-    out = ensure_writable_dir(Path(args.out))
+    # a run folder of before the marker holds pipeline_config.json, written first by every run
+    out = claim_output_dir(args.out, "a pipeline run folder", legacy=("pipeline_config.json",))
     records = run_pipeline(args.config, out, quick=args.quick, force=args.force)
     skipped = sum(r["skipped"] for r in records.values())
     print(f"{len(records)} stages ({skipped} unchanged and skipped)")
@@ -532,13 +539,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _reader_gone() -> int:
+    """Exit code 141 (as a command killed by SIGPIPE) for a stdout whose reader went away,
+    without a traceback: stdout is pointed at /dev/null so that the interpreter's last
+    flush of what is still buffered cannot fail again at exit (the idiom of the Python
+    documentation, "Note on SIGPIPE")."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    return 128 + signal.SIGPIPE
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``semloc`` console script; returns the exit code.
 
     A fit (``semloc fit``, a pipeline's training stage) stopped by SIGTERM or SIGINT saves
     ``last.ckpt`` and ends with one line and exit code 143 / 130; SIGINT elsewhere
     exits 130 too. A full disk is one line naming the path and the free space, exit 2.
-    ``--verbose`` anywhere shows third-party output (:mod:`semloc.verbosity`)."""
+    ``--verbose`` anywhere shows third-party output (:mod:`semloc.verbosity`). A reader
+    that closes stdout early (``semloc data info --json | head -1``) ends the command
+    quietly (:func:`_reader_gone`)."""
     words = list(sys.argv[1:] if argv is None else argv)
     verbose = VERBOSE_FLAG in words  # anywhere on the line, for every command
     if verbose:
@@ -554,6 +573,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         args = build_parser().parse_args(argv)
         args.func(args)
+        sys.stdout.flush()  # a closed pipe fails here, not at exit, where it would be a warning
+    except BrokenPipeError:
+        return _reader_gone()
     except SemlocInputError as exc:
         print(f"semloc: error: {exc}", file=sys.stderr)
         return USER_ERROR

@@ -7,8 +7,10 @@ line, and interruptions by a real SIGTERM.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import signal
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from test_vpr_readers import _dms, gps_exif
 from semloc.cli import main
 from semloc.data.table import GeoImageTable
 from semloc.geo import haversine
+from semloc.io import OUTPUT_MARKER
 from semloc.models.netvlad import build_place_recognition_net
 from semloc.signals import Interrupted
 from semloc.zoo.bundle import read_yaml
@@ -137,6 +140,7 @@ def test_an_interrupted_build_resumes_where_it_stopped(photos, tmp_path):
         _build(photos, out, batch_size=2, on_chunk=_sigterm_after_first_chunk(calls))
     assert stopped.value.exit_code == 143 and not out.exists()
     work = tmp_path / "map.partial"
+    assert (work / OUTPUT_MARKER).is_file()  # semloc's: the rerun may resume and delete it
     for method in ("ld", "sd"):
         assert json.loads((work / f"{method}.npy.progress").read_text())["rows_done"] == 2
 
@@ -168,6 +172,35 @@ def test_a_rerun_with_other_models_or_images_starts_over(frames, tmp_path):
     calls.clear()
     _build(photos, out, batch_size=2, ld=DEMO / "ld", on_chunk=lambda d, t: calls.append(d))
     assert calls == [2, 4, 6]
+
+
+def test_a_users_folder_named_like_the_work_folder_is_refused_and_kept(photos, tmp_path, capsys):
+    out, partial = tmp_path / "usermap", tmp_path / "usermap.partial"
+    argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(out), "--k", "3"]
+    partial.mkdir()
+    for files in ({}, {"thesis.tex": "my own work\n"}):  # empty too: a finished build deletes it
+        for name, text in files.items():
+            (partial / name).write_text(text)
+        _one_line_error(capsys, argv, f"{partial}: exists and is not map build's work folder")
+        assert {p.name: p.read_text() for p in partial.iterdir()} == files
+    assert not out.exists()
+
+
+def test_a_full_disk_while_writing_the_bundle_is_one_line_and_resumable(photos, tmp_path, capsys):
+    out = tmp_path / "map"
+    argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(out), "--k", "3"]
+
+    def disk_full(*args, **kwargs):  # the copy of the model bundles into the new bundle
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(shutil, "copy2", disk_full)
+        assert main(argv) == 2
+    *progress, error = capsys.readouterr().err.strip().splitlines()  # the bar, then one line
+    assert error.startswith(f"semloc: error: {out}: no space left on device (")
+    assert "MB free in" in error and not any("Traceback" in line for line in progress)
+    assert not out.exists() and (tmp_path / "map.partial" / OUTPUT_MARKER).is_file()
+    assert main(argv) == 0  # the rerun finishes from the stored descriptors
 
 
 # ------------------------------------------------------------------------ centroids

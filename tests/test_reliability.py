@@ -353,6 +353,7 @@ def pr_checkpoint(tmp_path_factory, save_untrained_checkpoint) -> Path:
         ),
         (["pca", "--ckpt", "c", "--out", "o", "--dim", "0"], "--dim"),
         (["data", "synthtown", "--out", "o", "--seed", "-1"], "--seed"),
+        (["evaluate", "--data", "d", "--out", "o", "--seed", "-1"], "--seed"),
         (["data", "split", "d", "--gap", "-1"], "--gap"),
         (["localize", "--bundle", "b", "x.png", "--k", "0"], "--k"),
         (["export", "--localizer", "--out", "o", "--w", "1.5"], "--w"),
@@ -599,6 +600,23 @@ def test_index_build_on_a_full_disk_is_one_line_and_keeps_the_old_index(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["db.json", "db.npy", "index"]
 
 
+def test_an_export_on_a_full_disk_is_one_line_and_leaves_nothing(
+    pr_checkpoint, tmp_path, capsys, monkeypatch
+):
+    import safetensors.torch
+
+    def disk_full(*args, **kwargs):  # what its Rust writer raised on a full tmpfs here
+        raise safetensors.SafetensorError(
+            "Error while serializing: I/O error: No space left on device (os error 28)"
+        )
+
+    monkeypatch.setattr(safetensors.torch, "save_file", disk_full)
+    out = tmp_path / "bundle"
+    argv = ["export", "--ckpt", str(pr_checkpoint), "--out", str(out)]
+    _one_line_error(capsys, argv, f"{out}: no space left on device (", "MB free in")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_synthtown_generation_on_a_full_disk_is_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(Image.Image, "save", _disk_full)
     out = tmp_path / "st"
@@ -630,7 +648,7 @@ def test_a_corrupt_positives_file_is_one_line(synthtown_tiny, tmp_path, capsys, 
     one_line_error(capsys, ["data", "info", str(folder)], needle)
 
 
-@pytest.mark.parametrize("content", [b"not a checkpoint\n", b"pickle"])
+@pytest.mark.parametrize("content", [b"not a checkpoint\n", b"hello world\n", b"pickle"])
 def test_pca_export_and_extract_refuse_a_file_that_is_no_checkpoint(
     synthtown_tiny, tmp_path, capsys, content
 ):
@@ -646,3 +664,60 @@ def test_pca_export_and_extract_refuse_a_file_that_is_no_checkpoint(
     ):
         one_line_error(capsys, [*argv, "--out", str(tmp_path / "out")], str(fake), "checkpoint")
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------- output folders semloc did not create
+def _listing(folder: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted(folder.iterdir())}
+
+
+def test_evaluate_refuses_a_users_folder_and_reruns_into_its_own(synthtown_tiny, tmp_path, capsys):
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "report.md").write_text("my own report\n")
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", "thumbnail"]
+    _one_line_error(capsys, [*argv, "--out", str(mine)], str(mine), "not an evaluation report")
+    assert _listing(mine) == {"report.md": "my own report\n"}
+    out = tmp_path / "report"
+    assert main([*argv, "--out", str(out)]) == 0
+    (out / "report.md").unlink()
+    assert main([*argv, "--out", str(out)]) == 0  # its own earlier output: written again
+    assert "thumbnail" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("command", ["extract", "extract --merge", "pipeline"])
+def test_folder_outputs_refuse_a_users_folder(
+    command, pr_checkpoint, synthtown_tiny, tmp_path, capsys
+):
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "report.md").write_text("my own report\n")
+    argv = {
+        "extract": ["extract", "--ckpt", str(pr_checkpoint), "--data", str(synthtown_tiny)],
+        "extract --merge": ["extract", "--merge", str(tmp_path / "shards")],
+        "pipeline": ["pipeline", "--config", str(PIPELINE), "--quick"],
+    }[command]
+    _one_line_error(capsys, [*argv, "--out", str(mine)], str(mine), "choose a new or empty")
+    assert _listing(mine) == {"report.md": "my own report\n"}
+
+
+# -------------------------------------------------------------------- the standard streams
+def test_a_reader_that_closes_stdout_ends_the_command_quietly(synthtown_tiny):
+    read, write = os.pipe()
+    os.close(read)  # as `| head -1` has, once it has read its line
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    argv = [sys.executable, "-m", "semloc", "data", "info", str(synthtown_tiny), "--json"]
+    try:
+        done = subprocess.run(argv, stdout=write, stderr=subprocess.PIPE, cwd=REPO, env=env)
+    finally:
+        os.close(write)
+    assert done.returncode == 128 + signal.SIGPIPE
+    assert done.stderr == b""
+
+
+# ---------------------------------------------------------------- evaluate's options
+def test_evaluate_refuses_a_w_without_a_hybrid(synthtown_tiny, tmp_path, capsys):
+    out = tmp_path / "r"
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", "thumbnail", "--w", "0.3"]
+    _one_line_error(capsys, [*argv, "--out", str(out)], "--w 0.3", "--hybrid")
+    assert not out.exists()

@@ -62,6 +62,7 @@ from aiohttp import web, web_protocol, web_server
 from aiohttp.web_request import BaseRequest
 
 from semloc.errors import SemlocInputError, check_fields, integer
+from semloc.io import json_text
 from semloc.zoo.localizer import Localizer
 
 MAX_PENDING = 32
@@ -89,7 +90,7 @@ Query = tuple[str | bytes, int | None]
 
 
 def _error(status: int, message: str, headers: dict[str, str] | None = None) -> web.Response:
-    return web.json_response({"error": message}, status=status, headers=headers)
+    return web.json_response({"error": message}, status=status, headers=headers, dumps=json_text)
 
 
 def _http_error(request: web.Request, exc: web.HTTPException) -> web.Response:
@@ -248,20 +249,14 @@ async def _localize(request: web.Request) -> web.Response:
         found = await loop.run_in_executor(
             request.app[WORKER], localize_to_json, localizer, image, k
         )
-    return web.json_response(found, dumps=strict_json)
-
-
-def strict_json(obj: Any) -> str:
-    """JSON that any parser reads: a NaN or infinite number is an error, never ``NaN``."""
-    return json.dumps(obj, allow_nan=False)
+    return web.json_response(found, dumps=json_text)
 
 
 async def _healthz(request: web.Request) -> web.Response:
     """``GET /healthz``: the bundle is loaded (answered by the event loop, never queued)."""
     localizer = request.app[LOCALIZER]
-    return web.json_response(
-        {"status": "ok", "bundle": localizer.spec["name"], "images_in_map": len(localizer.map_rows)}
-    )
+    health = {"status": "ok", "bundle": localizer.spec["name"]}
+    return web.json_response(health | {"images_in_map": len(localizer.map_rows)}, dumps=json_text)
 
 
 def localization_worker() -> ThreadPoolExecutor:
