@@ -51,6 +51,15 @@ def save_untrained_checkpoint():
     return _save_untrained_checkpoint
 
 
+@pytest.fixture(scope="session")
+def pr_checkpoint(tmp_path_factory, save_untrained_checkpoint) -> Path:
+    """An untrained PlaceRecognitionModule (AlexNet, 8 clusters: 2048-d) checkpoint, shared
+    by the session: read-only."""
+    path = tmp_path_factory.mktemp("ckpt") / "best.ckpt"
+    save_untrained_checkpoint(path, {"root": "elsewhere", "modality": "rgb"})
+    return path
+
+
 def _save_untrained_checkpoint(path: Path, datamodule: dict):
     import lightning
     import torch
@@ -68,3 +77,28 @@ def _save_untrained_checkpoint(path: Path, datamodule: dict):
     }
     torch.save(state, path)
     return module
+
+
+def store_meta(rows: int) -> dict:
+    """The sidecar fields of a test store of ``rows`` day images."""
+    return {
+        "model_id": "netvlad-test",
+        "model_hash": "h1",
+        "modality": "rgb",
+        "traversal": "day",
+        "paths": [f"day/{i:06d}.png" for i in range(rows)],
+        "normalisation": "l2",
+    }
+
+
+def unit_store(path: Path, rows: int = 12, dim: int = 8):
+    """A store of ``rows`` random unit vectors of ``dim`` dimensions at ``path``, opened."""
+    import numpy as np
+
+    from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter
+
+    meta = store_meta(rows)
+    vectors = np.random.default_rng(0).standard_normal((rows, dim)).astype(np.float32)
+    with DescriptorStoreWriter(path, rows, dim, meta) as writer:
+        writer.write(vectors / np.linalg.norm(vectors, axis=1, keepdims=True))
+    return DescriptorStore.open(path)

@@ -181,7 +181,7 @@ def test_a_users_folder_named_like_the_work_folder_is_refused_and_kept(photos, t
     for files in ({}, {"thesis.tex": "my own work\n"}):  # empty too: a finished build deletes it
         for name, text in files.items():
             (partial / name).write_text(text)
-        _one_line_error(capsys, argv, f"{partial}: exists and is not map build's work folder")
+        one_line_error(capsys, argv, f"{partial}: exists and is not map build's work folder")
         assert {p.name: p.read_text() for p in partial.iterdir()} == files
     assert not out.exists()
 

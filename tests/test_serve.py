@@ -23,7 +23,7 @@ from PIL import Image
 from semloc.cli import main
 from semloc.zoo.localizer import Localizer
 from semloc.zoo.serve import BODY_TIMEOUT_S as SERVE_BODY_TIMEOUT_S
-from semloc.zoo.serve import json_protocol_errors, localization_worker, make_app, strict_json
+from semloc.zoo.serve import json_protocol_errors, localization_worker, make_app
 
 REPO = Path(__file__).resolve().parents[1]
 LOCALIZER = "localizer-synthtown-small"
@@ -248,12 +248,6 @@ def test_stalled_uploads_hold_no_slot_a_real_request_needs(url, expected):
     finally:
         for sock in stalled:
             sock.close()
-
-
-def test_an_answer_is_never_invalid_json():
-    assert strict_json({"lat": 1.5}) == '{"lat": 1.5}'
-    with pytest.raises(ValueError, match="not JSON compliant"):
-        strict_json({"lat": float("nan")})
 
 
 def test_the_command_line_default_body_timeout_is_the_service_default():

@@ -247,7 +247,7 @@ def test_a_map_row_without_a_position_is_refused_by_localize(lat, tmp_path, caps
     manifest.write_text("\n".join([*lines[:3], ",".join(cells), *lines[4:]]) + "\n")
     write_checksums(bundle)  # a consistent bundle: only the position is wrong
     argv = ["localize", "--bundle", str(bundle), "--json", str(OVERCAST)]
-    _one_line_error(capsys, argv, f"{manifest}: row 2", "a localizer's map needs finite WGS84")
+    one_line_error(capsys, argv, f"{manifest}: row 2", "a localizer's map needs finite WGS84")
 
 
 def test_a_model_of_another_descriptor_dim_is_refused_by_the_index(tmp_path):

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from test_reliability import _png_claiming
+from test_input_checks import _png_claiming
 
 from semloc.cli import main
 from semloc.errors import SemlocInputError

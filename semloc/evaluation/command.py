@@ -11,7 +11,7 @@ from semloc.errors import SemlocInputError
 from semloc.evaluation.describers import checkpoint_describers, zoo_describers
 from semloc.evaluation.hybrids import hybrid_requests
 from semloc.evaluation.report import evaluate_and_report
-from semloc.io import ensure_writable_dir
+from semloc.io import claim_output_dir
 
 
 def run_evaluation(
@@ -34,7 +34,8 @@ def run_evaluation(
     ``hybrid_pairs`` are (LD, SD) pairs to fuse with rule ``fuse`` (Eq. 3.6 by default)
     and a fixed ``w`` or one chosen on validation queries; ``fuse`` without pairs fuses
     the two learnt methods, LD first. A hybrid's inputs are evaluated too. Every model
-    is loaded (and so checked) before ``out`` is made."""
+    is loaded (and so checked) before ``out`` is made; ``out`` must be new, empty or an
+    earlier semloc output (:func:`~semloc.io.claim_output_dir`)."""
     methods = list(methods)
     learnt = [m for m in methods if m not in BASELINES]
     pairs = list(hybrid_pairs)
@@ -54,7 +55,7 @@ def run_evaluation(
     return evaluate_and_report(
         data,
         methods,
-        ensure_writable_dir(out),
+        claim_output_dir(out, "an evaluation report folder"),
         split=split,
         format=format,
         describers=describers,

@@ -27,7 +27,7 @@ from semloc.retrieval.list_fusion.adaptive import fit_adaptive
 from semloc.retrieval.list_fusion.rules import select_w
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
 from semloc.retrieval.search import SearchResult
-from semloc.zoo.bundle import write_yaml, writing_bundle
+from semloc.zoo.bundle import bundle_files, write_yaml, writing_bundle
 from semloc.zoo.localizer import (
     LOCALIZER_FILE,
     LOCALIZER_FORMAT,
@@ -98,6 +98,15 @@ def _write_thumbnails(table: GeoImageTable, target: Path, height: int) -> list[i
     return list(size)
 
 
+def _copy_bundle(source: Path, target: Path) -> None:
+    """Copy a model bundle file by file: ``shutil.copytree`` gathers every failure into one
+    ``shutil.Error`` without an errno, so that a full disk would be a traceback instead of
+    the one line of :func:`semloc.io.space_checked`."""
+    for name in sorted(bundle_files(source)):
+        (target / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source / name, target / name)
+
+
 def write_prior_map(
     tmp: Path,
     models: dict[str, ZooModel],
@@ -109,7 +118,7 @@ def write_prior_map(
     ``models/<role>/``, the map's descriptor stores, flat indexes, manifest and thumbnails;
     returns the ``map`` section of ``localizer.yaml``."""
     for role, model in models.items():
-        shutil.copytree(model.path, tmp / "models" / role)
+        _copy_bundle(model.path, tmp / "models" / role)
     indexes = _write_map(tmp, models, database, descriptors)
     database.save(tmp / "map" / "manifest.csv")
     thumb_size = _write_thumbnails(database, tmp / "map" / "thumbnails.jpg", thumbnail_height)
