@@ -149,19 +149,27 @@ def _replace_dir(new: Path, target: Path) -> None:
         shutil.rmtree(aside, ignore_errors=True)
 
 
-def ensure_writable_dir(path: Path) -> Path:
-    """Create ``path`` if needed and prove it is writable, or raise a one-line error."""
+@contextlib.contextmanager
+def _preparing_folder(path: Path) -> Iterator[None]:
+    """An OSError while the block creates or writes the output folder ``path`` becomes one
+    line: a full disk naming its free space, anything else "not writable"."""
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".semloc-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        yield
     except OSError as exc:
         if exc.errno in NO_SPACE_ERRNOS:
             raise no_space(path) from None
         raise SemlocInputError(
-            f"{path}: output directory not writable ({exc.strerror or exc})"
+            f"{path}: output folder not writable ({exc.strerror or exc})"
         ) from None
+
+
+def ensure_writable_dir(path: Path) -> Path:
+    """Create ``path`` if needed and prove it is writable, or raise a one-line error."""
+    with _preparing_folder(path):
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".semloc-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
     return path
 
 
@@ -208,17 +216,11 @@ def claim_output_dir(
     overwrites or deletes a file of the user's. A folder that cannot be written, or a full
     disk, is one line too."""
     target = guard_output(path, (OUTPUT_MARKER, *legacy), what, empty_ok)
-    try:
+    with _preparing_folder(target):
         target.mkdir(parents=True, exist_ok=True)
         marker = target / OUTPUT_MARKER
         if not marker.is_file():
             marker.write_text(f"semloc output: {what}\n", encoding="utf-8")
-    except OSError as exc:
-        if exc.errno in NO_SPACE_ERRNOS:
-            raise no_space(target) from None
-        raise SemlocInputError(
-            f"{target}: output folder not writable ({exc.strerror or exc})"
-        ) from None
     return target
 
 
