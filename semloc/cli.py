@@ -413,8 +413,7 @@ def _add_index_commands(sub) -> None:
 def _cmd_pipeline(args: argparse.Namespace) -> None:
     from semloc.pipeline import run_pipeline
 
-    # a run folder of before the marker holds pipeline_config.json, written first by every run
-    out = claim_output_dir(args.out, "a pipeline run folder", legacy=("pipeline_config.json",))
+    out = Path(args.out)  # claimed by run_pipeline once the config is checked
     records = run_pipeline(args.config, out, quick=args.quick, force=args.force)
     skipped = sum(r["skipped"] for r in records.values())
     print(f"{len(records)} stages ({skipped} unchanged and skipped)")

@@ -9,7 +9,7 @@ from pathlib import Path
 from rich.console import Console
 
 from semloc.errors import SemlocInputError
-from semloc.io import write_json_atomic
+from semloc.io import claim_output_dir, write_json_atomic
 from semloc.pipeline import cache
 from semloc.pipeline.config import load_config
 from semloc.pipeline.stages import (
@@ -21,6 +21,8 @@ from semloc.pipeline.stages import (
 )
 from semloc.reporting.seeds_report import write_runs_report
 from semloc.training.lightning_cli import Interrupted
+
+CONFIG_ECHO = "pipeline_config.json"
 
 
 def _forced(force: Iterable[str], stages: tuple[Stage, ...]) -> set[str]:
@@ -49,12 +51,15 @@ def run_pipeline(
     settings and its inputs' records) matches its finished record is skipped;
     ``force`` names stages to rerun (``all`` for every one), and whatever reads from
     a rerun stage reruns too. An interrupted run continues in the same folders; a
-    second run in the same folder at the same time is refused.
+    second run in the same folder at the same time is refused, and so is a folder that is
+    not a run folder (:func:`semloc.io.claim_output_dir`).
     """
     cfg = load_config(config, quick=quick)
     forced = _forced(force, stages_for(cfg))
-    out = Path(out)
-    check_training_sections(cfg, out)
+    check_training_sections(cfg, Path(out))
+    # after every check, before any write; a run folder of before the marker holds
+    # pipeline_config.json, which every run writes first, or at least the run's lock
+    out = claim_output_dir(out, "a pipeline run folder", legacy=(CONFIG_ECHO, cache.LOCK))
     with cache.run_lock(out):
         return _run_stages(cfg, out, forced, {"config": str(config), "quick": quick}, progress)
 
@@ -67,7 +72,7 @@ def _run_stages(
     ``out/report.{md,json}`` gathers them as mean ± std with the gains' intervals. With
     ``data.split_variants``, the data stage runs once and each variant ``v`` runs its
     split and everything after it in ``out/variant-<v>/``, the report gathering all runs."""
-    write_json_atomic(out / "pipeline_config.json", {**invocation, **cfg})
+    write_json_atomic(out / CONFIG_ECHO, {**invocation, **cfg})
     runner = _StageRunner(cfg, forced, progress)
     names = ", ".join(stage.name for stage in runner.stages)
     runner.console.print(f"stages: {names}", soft_wrap=True)
