@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import itertools
 import json
 import os
@@ -234,6 +235,12 @@ def write_with_atomic(target: str | os.PathLike, writer: Callable[[Path], None])
         finally:
             if real_tmp.exists():
                 real_tmp.unlink()
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes (zoo bundles' ``SHA256SUMS``, stored local features)."""
+    with Path(path).open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def read_mapping(

@@ -81,6 +81,25 @@ def _check_method(method: str, max_keypoints: int) -> None:
         raise SemlocInputError(f"max_keypoints must be >= 1, got {max_keypoints}")
 
 
+def detect_keypoints(
+    rgb: np.ndarray, method: Method = "sift", max_keypoints: int = DEFAULT_MAX_KEYPOINTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(points, descriptors)`` of one image's keypoints, strongest responses first.
+
+    ``points`` is ``(n, 2)`` float32 pixel ``(x, y)``; ``descriptors`` as
+    :func:`extract_keypoints` returns them. Re-ranking (:mod:`semloc.retrieval.rerank`)
+    needs the positions for geometric verification; vote counting does not.
+    """
+    _check_method(method, max_keypoints)
+    keypoints, desc = _detector(method, max_keypoints).detectAndCompute(_grey(rgb), None)
+    dtype = np.float32 if method == "sift" else np.uint8
+    if desc is None or not keypoints:
+        return np.empty((0, 2), np.float32), np.empty((0, DESCRIPTOR_DIM[method]), dtype=dtype)
+    order = np.argsort([-kp.response for kp in keypoints], kind="stable")[:max_keypoints]
+    points = np.array([keypoints[i].pt for i in order], dtype=np.float32).reshape(-1, 2)
+    return points, np.ascontiguousarray(desc[order], dtype=dtype)
+
+
 def extract_keypoints(
     rgb: np.ndarray, method: Method = "sift", max_keypoints: int = DEFAULT_MAX_KEYPOINTS
 ) -> np.ndarray:
@@ -90,13 +109,7 @@ def extract_keypoints(
     ORB, ``n <= max_keypoints`` (strongest responses first); ``n = 0`` for an image
     without keypoints, e.g. a flat one. Deterministic for a given image.
     """
-    _check_method(method, max_keypoints)
-    keypoints, desc = _detector(method, max_keypoints).detectAndCompute(_grey(rgb), None)
-    dtype = np.float32 if method == "sift" else np.uint8
-    if desc is None or not keypoints:
-        return np.empty((0, DESCRIPTOR_DIM[method]), dtype=dtype)
-    order = np.argsort([-kp.response for kp in keypoints], kind="stable")[:max_keypoints]
-    return np.ascontiguousarray(desc[order], dtype=dtype)
+    return detect_keypoints(rgb, method, max_keypoints)[1]
 
 
 # ---------------------------------------------------------------- image sources

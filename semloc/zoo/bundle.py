@@ -20,7 +20,6 @@ pickles, faiss indexes, PNG/JPEG), never pickles or code.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -31,16 +30,10 @@ from typing import Any
 import yaml
 
 from semloc.errors import Check, SemlocInputError
-from semloc.io import atomic_dir, read_mapping, write_text_atomic
+from semloc.io import atomic_dir, read_mapping, sha256_file, write_text_atomic
 
 SUMS_FILE = "SHA256SUMS"
 _SHA256_HEX = frozenset("0123456789abcdef")
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file's bytes."""
-    with Path(path).open("rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def is_sha256(text: object) -> bool:
