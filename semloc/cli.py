@@ -204,6 +204,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         fuse=args.fuse,
         w=args.w,
         seed=args.seed,
+        rerank=args.rerank,
+        rerank_k=args.rerank_k,
     )
     print(f"report: {report}")
 
@@ -242,6 +244,15 @@ def _add_evaluate_command(sub) -> None:
     )
     p.add_argument("--w", type=float, default=None, help="a fixed W instead of choosing it")
     p.add_argument("--seed", type=int, default=0, help="seed of the validation half")
+    p.add_argument(
+        "--rerank",
+        choices=["sift", "orb", "lightglue"],
+        default=None,
+        help="also each method with its top-k re-ranked by local matches (MAGSAC inliers)",
+    )
+    p.add_argument(
+        "--rerank-k", type=int, default=None, metavar="K", help="candidates re-ranked (10)"
+    )
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")
     p.set_defaults(func=_cmd_evaluate)

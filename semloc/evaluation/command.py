@@ -11,7 +11,9 @@ from semloc.errors import SemlocInputError
 from semloc.evaluation.describers import checkpoint_describers, zoo_describers
 from semloc.evaluation.hybrids import hybrid_requests
 from semloc.evaluation.report import evaluate_and_report
+from semloc.evaluation.reranking import rerank_options
 from semloc.io import ensure_writable_dir
+from semloc.retrieval.scoring import MAX_N
 
 
 def run_evaluation(
@@ -26,6 +28,8 @@ def run_evaluation(
     fuse: str | None = None,
     w: float | None = None,
     seed: int = 0,
+    rerank: str | None = None,
+    rerank_k: int | None = None,
 ) -> Path:
     """Evaluate ``methods`` (baselines, checkpoint files, zoo cards or bundles,
     ``SEGMENTER+SD``) on the dataset at ``data`` and write the report into ``out``;
@@ -34,7 +38,9 @@ def run_evaluation(
     ``hybrid_pairs`` are (LD, SD) pairs to fuse with rule ``fuse`` (Eq. 3.6 by default)
     and a fixed ``w`` or one chosen on validation queries; ``fuse`` without pairs fuses
     the two learnt methods, LD first. A hybrid's inputs are evaluated too. Every model
-    is loaded (and so checked) before ``out`` is made."""
+    is loaded (and so checked) before ``out`` is made. ``rerank`` (a matcher: sift, orb,
+    lightglue) adds each method's top ``rerank_k`` re-ranked by local matches beside it."""
+    reranking = rerank_options(rerank, rerank_k, MAX_N)
     methods = list(methods)
     learnt = [m for m in methods if m not in BASELINES]
     pairs = list(hybrid_pairs)
@@ -60,4 +66,5 @@ def run_evaluation(
         describers=describers,
         hybrids=hybrids,
         seed=seed,
+        reranking=reranking,
     )

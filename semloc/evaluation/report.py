@@ -25,6 +25,7 @@ from semloc.evaluation.hybrids import (
     keep_scored,
     validation_queries,
 )
+from semloc.evaluation.reranking import add_reranked
 from semloc.reporting.pipeline_report import (
     Outcomes,
     headline_outcomes,
@@ -34,6 +35,7 @@ from semloc.reporting.pipeline_report import (
 from semloc.reporting.report import write_report
 from semloc.reporting.spread import paired_bootstrap_ci
 from semloc.reporting.w_ablation import w_ablation_plots
+from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.scoring import TableDescriber, rank_methods, score_methods
 
 RADIUS_M = 25.0
@@ -93,15 +95,21 @@ def evaluate_and_report(
     describers: Mapping[str, TableDescriber] | None = None,
     hybrids: Sequence[HybridRequest] = (),
     seed: int = 0,
+    reranking: RerankOptions | None = None,
 ) -> Path:
     """Evaluate ``methods`` on the dataset at ``data`` (any reader: ``format``, detected
     when None) and write the report into ``out``; ``describers`` describe the methods that
     are not baselines (zoo models: :func:`semloc.evaluation.describers.zoo_describers`).
     ``hybrids`` fuse two of the methods, W chosen on validation queries (``seed``: of the
-    random half used when the dataset has no val split to choose on)."""
+    random half used when the dataset has no val split to choose on). ``reranking`` adds
+    each method re-ranked by local matches beside it
+    (:func:`~semloc.evaluation.reranking.add_reranked`)."""
     table = read_dataset(data, format=format)
     database, queries = table.database_and_queries(split)
     ranked = rank_methods(database, queries, methods, describers=describers)
+    extra: dict = {}
+    if reranking is not None:
+        extra["reranked"] = add_reranked(ranked, database, queries, methods, reranking)
     records: dict = {}
     if hybrids:
         inputs = sorted({m for h in hybrids for m in (h.ld, h.sd)})
@@ -118,7 +126,7 @@ def evaluate_and_report(
     if table.has_labels():
         images = {p.stem: p for p in save_contact_sheets(table, out / "contact_sheets")}
     sections = [comparisons_markdown(comparisons)] if comparisons else []
-    extra: dict = {"comparisons": comparisons, "scored_queries": len(queries)}
+    extra |= {"comparisons": comparisons, "scored_queries": len(queries)}
     if records:
         sections.insert(0, hybrids_markdown(records))
         extra["hybrids"] = records

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Literal
 
 from semloc.errors import IMAGE_SIZE, check_fields, integer, number, one_of, optional
 
-Matcher = Literal["sift", "orb", "lightglue"]
 MATCHERS = ("sift", "orb", "lightglue")
 LIGHTGLUE_FEATURES = ("aliked", "disk")
 GEOMETRIES = ("homography", "fundamental")
@@ -33,7 +31,7 @@ class RerankOptions:
       validation queries, :func:`semloc.retrieval.rerank.rules.fit_w`).
     """
 
-    matcher: Matcher = "sift"
+    matcher: str = "sift"
     k: int = 10
     max_keypoints: int = 512
     size: tuple[int, int] = (240, 320)
