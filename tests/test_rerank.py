@@ -181,6 +181,8 @@ def test_the_mixed_rule_is_fitted_on_validation_rows_only():
     assert (apply_rule(result, inliers, "inliers").indices[:, 0] == 1).all()
     with pytest.raises(SemlocInputError, match="validation mask"):
         fit_w(result, inliers, hits, np.zeros(m, bool))
+    with pytest.raises(SemlocInputError, match="rerank.w: the mixed rule needs w"):
+        apply_rule(result, inliers, "mixed")
 
 
 def test_the_inlier_rule_keeps_the_global_order_on_ties():

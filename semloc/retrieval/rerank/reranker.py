@@ -24,7 +24,7 @@ from semloc.retrieval.rerank.geometry import count_inliers
 from semloc.retrieval.rerank.map_features import open_map_features
 from semloc.retrieval.rerank.matching import MutualMatcher
 from semloc.retrieval.rerank.options import RerankOptions
-from semloc.retrieval.rerank.rules import apply_rule
+from semloc.retrieval.rerank.rules import apply_rule, check_w
 from semloc.retrieval.search import SearchResult
 
 Matcher = Callable[[LocalFeatures, LocalFeatures], np.ndarray]
@@ -159,6 +159,5 @@ class Reranker:
         """``result`` with each query's top ``k`` reordered by ``options.rule`` (``w``, or
         ``options.w``, for the mixed rule)."""
         w = self.options.w if w is None else w
-        if self.options.rule == "mixed" and w is None:
-            raise SemlocInputError("rerank.w: the mixed rule needs w (given, or fitted by fit_w)")
+        check_w(self.options.rule, w)
         return apply_rule(result, self.inliers(result, queries), self.options.rule, w)

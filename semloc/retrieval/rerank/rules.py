@@ -33,15 +33,20 @@ def _similarity(distances: np.ndarray) -> np.ndarray:
     return np.where(high > low, (high - distances) / span, 1.0)
 
 
+def check_w(rule: str, w: float | None) -> None:
+    """Refuse the mixed rule without its ``w`` (before any image is matched)."""
+    if rule == "mixed" and w is None:
+        raise SemlocInputError("rerank.w: the mixed rule needs w (given, or fitted by fit_w)")
+
+
 def rule_scores(
     inliers: np.ndarray, distances: np.ndarray, rule: str, w: float | None
 ) -> np.ndarray:
     """``(m, k)`` float64 scores (higher is better) of the top-k candidates by ``rule``."""
     counts = inliers.astype(np.float64)
-    if rule == "inliers":
+    check_w(rule, w)
+    if rule == "inliers" or w is None:
         return counts
-    if w is None:
-        raise SemlocInputError("rerank.w: the mixed rule needs w (given, or fitted by fit_w)")
     most = np.maximum(counts.max(axis=1, keepdims=True), 1.0)
     return (1.0 - w) * counts / most + w * _similarity(distances.astype(np.float64))
 
