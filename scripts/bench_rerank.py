@@ -180,17 +180,19 @@ def latency_worker(spec: dict) -> dict:
         **summary,
         "wall_ms_per_query": round(1e3 * wall / len(spec["query_paths"]), 2),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "load_average_1min_after": round(os.getloadavg()[0], 2),  # > 1: the cores were shared
     }
 
 
-def latency(data: Path, work: Path, configs: list[str], n: int, size) -> dict:
-    """Latency of each ``MATCHER:KEYPOINTS:THREADS`` configuration at k = 10, 25, 50."""
+def latency(data: Path, work: Path, configs: list[str], n: int, size, save) -> None:
+    """Latency of each ``MATCHER:KEYPOINTS:THREADS`` configuration at k = 10, 25, 50;
+    ``save(config, results)`` after each configuration."""
     database, queries, found = global_lists(data, work)
-    out: dict = {}
     for config in configs:
         matcher, keypoints, threads = config.split(":")
         options = RerankOptions(matcher=matcher, size=size, max_keypoints=int(keypoints))
         store, _ = map_store(options.check(), database, work)
+        results = {}
         for k in (10, 25, 50):
             spec = {
                 "matcher": matcher,
@@ -213,9 +215,9 @@ def latency(data: Path, work: Path, configs: list[str], n: int, size) -> dict:
                 check=True,
             )
             result = json.loads(run.stdout.strip().splitlines()[-1])
-            out.setdefault(config, {})[f"k={k}"] = result
+            results[f"k={k}"] = result
             print("latency", config, k, result, flush=True)
-    return out
+        save(config, results)
 
 
 def main() -> int:
@@ -230,7 +232,7 @@ def main() -> int:
     parser.add_argument(
         "--latency-configs",
         nargs="+",
-        default=["sift:512:1", "lightglue:512:1", "lightglue:256:1", "lightglue:256:2"],
+        default=["sift:512:1", "lightglue:512:1", "lightglue:256:1"],
         metavar="MATCHER:KEYPOINTS:THREADS",
     )
     parser.add_argument("--skip-accuracy", action="store_true")
@@ -257,13 +259,19 @@ def main() -> int:
     if args.skip_latency:
         return 0
     sped = Path(args.data) / "sped"
-    report["latency_sped"] = {
-        "queries": args.latency_queries,
-        "note": "a fresh process per configuration (matcher:keypoints:torch threads) and k; "
-        "stage times summed over the queries, after one warm-up pair",
-        **latency(sped, Path(args.work) / "sped", args.latency_configs, args.latency_queries, size),
-    }
-    write_json_atomic(out_path, report)
+    timed = report.setdefault("latency_sped", {})
+    timed["queries"] = args.latency_queries
+    timed["note"] = (
+        "a fresh process per configuration (matcher:keypoints:torch threads) and k; "
+        "stage times summed over the queries, after one warm-up pair"
+    )
+
+    def save(config: str, results: dict) -> None:
+        timed[config] = results
+        write_json_atomic(out_path, report)
+
+    work = Path(args.work) / "sped"
+    latency(sped, work, args.latency_configs, args.latency_queries, size, save)
     return 0
 
 
