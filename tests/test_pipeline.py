@@ -449,10 +449,16 @@ def test_a_multi_seed_run_reports_mean_std_and_gain_intervals(two_seed_run):
 def variants_run(tmp_path_factory) -> tuple[Path, dict]:
     """One short ``--quick`` run of two split variants with the localization images moved
     to the source's horizon: the two features are tested on it (one run fits CI's time)."""
-    # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section
+    # tiny's route is ~80 m: a 25 m gap leaves variant 2 no training section; what is
+    # tested here does not depend on how well the networks train: one or two epochs each
+    shorter = (
+        "quick: {segmentation: {teacher: {overrides: {trainer: {max_epochs: 1}}}, "
+        "retrain: {overrides: {trainer: {max_epochs: 2}}}}, "
+        "fusion: {overrides: {trainer: {max_epochs: 1}}}}\n"
+    )
     return _quick_variant_run(
         tmp_path_factory.mktemp("variants"),
-        "data: {split_variants: [0, 2], split_gap_m: 15}\n",
+        "data: {split_variants: [0, 2], split_gap_m: 15}\n" + shorter,
         "adjust_localization_horizon: true",
     )
 

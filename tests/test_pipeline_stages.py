@@ -289,6 +289,7 @@ def test_the_pipeline_prints_the_stages_it_runs(tmp_path, monkeypatch, capsys):
         return {"outputs": {"report": "report.md"}, "skipped": True}
 
     monkeypatch.setattr(runner._StageRunner, "run", record)
+    monkeypatch.setattr(runner, "check_k_against_the_map", lambda cfg, split: None)  # no split
     assert main(["pipeline", "--config", str(variant), "--out", str(tmp_path / "out")]) == 0
     expected = [n for n in STAGE_NAMES if n not in ("teacher", "retrain")]
     assert ran == expected

@@ -21,14 +21,18 @@ def _fit(data, runs, *extra: str) -> None:
 
 @pytest.mark.slow
 def test_a_fit_prints_semlocs_lines_only_unless_verbose(synthtown_tiny, tmp_path, capfd):
+    lightning_log = logging.getLogger("lightning.pytorch")
     with warnings.catch_warnings():  # the filters set here stay inside this test
         _fit(synthtown_tiny, tmp_path / "quiet")
         quiet = "".join(capfd.readouterr())
         assert "training queries:" in quiet  # semloc's own line
         assert not [line for line in quiet.splitlines() if any(c in line for c in CHATTER)]
+        assert lightning_log.level == logging.WARNING
         _fit(synthtown_tiny, tmp_path / "verbose", "--verbose")
         loud = "".join(capfd.readouterr())
-        assert "GPU available" in loud and "Total FLOPs" in loud
+        # the model summary is printed; Lightning's info lines are logged at INFO again
+        # (to stderr, or to pytest's log capture when pytest's handlers came first)
+        assert "Total FLOPs" in loud and lightning_log.level == logging.INFO
     verbosity.set_verbose(False)
 
 
