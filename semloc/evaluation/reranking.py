@@ -22,7 +22,8 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.retrieval.rerank.map_features import build_map_features
 from semloc.retrieval.rerank.options import RerankOptions
-from semloc.retrieval.rerank.reranker import Reranker, StageTimes, make_extractor, make_matcher
+from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
+from semloc.retrieval.rerank.rules import apply_rule
 from semloc.retrieval.search import SearchResult
 
 
@@ -62,19 +63,21 @@ def add_reranked(
 ) -> dict[str, dict[str, Any]]:
     """Add the re-ranked list of each of ``methods`` to ``ranked``; return each one's
     record: the method it re-ranks, the options, and the stage times."""
-    records = {}
     extractor = make_extractor(options)
     with tempfile.TemporaryDirectory(prefix="semloc-rerank-") as tmp:
         images = _images(database, f"local features ({options.matcher}): map")
         store = build_map_features(database.paths(), images, extractor, Path(tmp) / "map")
         reranker = Reranker(options, store, extractor, make_matcher(options))
-        for method in methods:
-            name = reranked_name(method, options)
-            ranked[name] = reranker.rerank(ranked[method], _images(queries, f"re-ranking {method}"))
-            records[name] = {
-                "reranks": method,
-                "options": {**asdict(options), "size": list(options.size)},
-                "stage_ms": {k: round(v, 2) for k, v in reranker.times.summary().items()},
-            }
-            reranker.times = StageTimes()
+        lists = [ranked[method] for method in methods]  # one pass over the queries for all
+        inliers = reranker.shared_inliers(lists, _images(queries, "re-ranking"))
+    stage_ms = {k: round(v, 2) for k, v in reranker.times.summary().items()}
+    records = {}
+    for method, counts in zip(methods, inliers, strict=True):
+        name = reranked_name(method, options)
+        ranked[name] = apply_rule(ranked[method], counts, options.rule, options.w)
+        records[name] = {
+            "reranks": method,
+            "options": {**asdict(options), "size": list(options.size)},
+            "stage_ms": stage_ms,  # of the one pass shared by every method
+        }
     return records

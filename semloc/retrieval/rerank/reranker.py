@@ -136,22 +136,42 @@ class Reranker:
     def inliers(self, result: SearchResult, queries: Iterable[np.ndarray]) -> np.ndarray:
         """``(m, k)`` inlier counts of each query (RGB arrays, in ``result``'s row order)
         with its first ``k`` candidates."""
+        return self.shared_inliers([result], queries)[0]
+
+    def shared_inliers(
+        self, results: Sequence[SearchResult], queries: Iterable[np.ndarray]
+    ) -> list[np.ndarray]:
+        """The ``(m, k)`` inlier counts of each of ``results`` (lists of the same queries,
+        e.g. several methods'): each query's features are extracted once and each pair of
+        a query and a map image is matched once, however many lists name it."""
         k = self.options.k
-        m, width = result.indices.shape
-        if k > width:
-            raise SemlocInputError(f"rerank.k: {k} exceeds the ranked lists' {width} candidates")
-        if result.indices.max(initial=-1) >= len(self.store):
-            raise SemlocInputError(
-                f"{self.store.path}: ranked lists name map rows beyond its {len(self.store)} images"
-            )
-        rows = []
+        m = results[0].indices.shape[0]
+        for result in results:
+            if k > result.indices.shape[1]:
+                raise SemlocInputError(
+                    f"rerank.k: {k} exceeds the ranked lists' {result.indices.shape[1]} candidates"
+                )
+            if result.indices.shape[0] != m:
+                raise SemlocInputError(f"ranked lists of {result.indices.shape[0]} and {m} queries")
+            if result.indices.max(initial=-1) >= len(self.store):
+                raise SemlocInputError(
+                    f"{self.store.path}: ranked lists name map rows beyond its "
+                    f"{len(self.store)} images"
+                )
+        heads = [result.indices[:, :k] for result in results]
+        counts = [np.zeros((m, k), dtype=np.int64) for _ in results]
+        seen = 0
         for i, query in enumerate(queries):
             if i >= m:
                 raise SemlocInputError(f"more query images than the {m} ranked lists")
-            rows.append(self.query_inliers(query, result.indices[i, :k]))
-        if len(rows) != m:
-            raise SemlocInputError(f"{len(rows)} query images for {m} ranked lists")
-        return np.stack(rows) if rows else np.zeros((0, k), dtype=np.int64)
+            rows = np.unique(np.concatenate([head[i] for head in heads]))
+            found = dict(zip(rows.tolist(), self.query_inliers(query, rows).tolist(), strict=True))
+            for head, count in zip(heads, counts, strict=True):
+                count[i] = [found[int(row)] for row in head[i]]
+            seen = i + 1
+        if seen != m:
+            raise SemlocInputError(f"{seen} query images for {m} ranked lists")
+        return counts
 
     def rerank(
         self, result: SearchResult, queries: Iterable[np.ndarray], w: float | None = None
