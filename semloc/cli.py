@@ -332,10 +332,11 @@ def _cmd_pca(args: argparse.Namespace) -> None:
     # before add_pca embeds the training images: a PCA has at most as many dimensions as
     # its input (add_pca loads the checkpoint again; a second read of one file is cheap)
     module = PlaceRecognitionModule.load_from_checkpoint(args.ckpt, map_location="cpu")
-    netvlad_dim = module.net.netvlad.output_dim
-    if args.dim > netvlad_dim:
+    input_dim = module.net.aggregator_dim
+    if args.dim > input_dim:
         raise SemlocInputError(
-            f"--dim {args.dim}: above the {netvlad_dim}-d NetVLAD descriptors of {args.ckpt}"
+            f"--dim {args.dim}: above the {input_dim}-d {module.net.aggregator_name} "
+            f"descriptors of {args.ckpt}"
         )
     print(add_pca(args.ckpt, args.out, args.dim, whiten=not args.no_whiten, data=args.data))
 

@@ -29,6 +29,7 @@ EXPECTED_CHANNELS = {
     "alexnet": 256,
     "vgg16": 512,
     "resnet18": 512,
+    "resnet50": 1024,
     "mobilenet_v2": 320,
     "efficientnet_lite0": 320,
     "mobilenet_v2_stage5": 96,
@@ -70,6 +71,7 @@ LAYER_NAMES = {
         for i in range(1, n + 1)
     ),
     "resnet18": ("stem", "layer1", "layer2", "layer3", "layer4"),
+    "resnet50": ("stem", "layer1", "layer2", "layer3"),
     "mobilenet_v2": ("stem", *(f"stage{i}" for i in range(1, 8))),
     "efficientnet_lite0": ("stem", *(f"stage{i}" for i in range(1, 8))),
     "mobilenet_v2_stage5": ("stem", *(f"stage{i}" for i in range(1, 6))),
@@ -145,12 +147,13 @@ def test_mobilenet_v2_without_torchvision_is_torchvisions_network():
         assert torch.equal(ours(images), source(images))
 
 
-@pytest.mark.parametrize("name", ["alexnet", "vgg16", "resnet18", "mobilenet_v2"])
+@pytest.mark.parametrize("name", ["alexnet", "vgg16", "resnet18", "resnet50", "mobilenet_v2"])
 def test_the_weights_files_are_torchvisions(name):
     weights = {
         "alexnet": torchvision.models.AlexNet_Weights,
         "vgg16": torchvision.models.VGG16_Weights,
         "resnet18": torchvision.models.ResNet18_Weights,
+        "resnet50": torchvision.models.ResNet50_Weights,
         "mobilenet_v2": torchvision.models.MobileNet_V2_Weights,
     }[name]
     assert _spec(name).weights.url == weights.IMAGENET1K_V1.url

@@ -1,8 +1,15 @@
+import math
+
 import pytest
 import torch
 
 from semloc.errors import SemlocInputError
-from semloc.training.losses import semi_hard_mask, triplet_ranking_loss
+from semloc.training.losses import (
+    multi_similarity_loss,
+    multi_similarity_pairs,
+    semi_hard_mask,
+    triplet_ranking_loss,
+)
 
 # Two tuples in 2-D, margin m = 0.1, squared Euclidean distances (Eq. 3.4):
 # tuple 0: q=(0,0) p=(0.1,0): d2(q,p)=0.01
@@ -76,3 +83,39 @@ def test_shape_and_reduction_errors():
         triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, negative_mask=torch.ones(2, 2).bool())
     with pytest.raises(SemlocInputError, match="reduction"):
         triplet_ranking_loss(QUERY, POSITIVE, NEGATIVES, reduction="max")
+
+
+# Multi-similarity on four unit vectors, places [0, 0, 1, 1]: S01 = 0.8, S02 = 0.6,
+# S03 = 0, S12 = 0.96, S13 = 0.6, S23 = 0.8. With epsilon 0.1:
+# anchor 0: positive 1 (0.8 - 0.1 < hardest negative 0.6? no), negatives (+0.1 > 0.8? no)
+#   -> nothing kept, L0 = 0; anchor 3 likewise.
+# anchor 1: positive 0 kept (0.7 < 0.96), negative 2 kept (1.06 > 0.8), 3 not (0.7)
+#   -> L1 = log(1 + e^-0.8) / 1 + log(1 + e^(50 * 0.96)) / 50; anchor 2 likewise.
+MS_DESCRIPTORS = torch.tensor([[1.0, 0.0], [0.8, 0.6], [0.6, 0.8], [0.0, 1.0]])
+MS_LABELS = torch.tensor([0, 0, 1, 1])
+
+
+def test_multi_similarity_miner_keeps_the_informative_pairs():
+    positive, negative = multi_similarity_pairs(MS_DESCRIPTORS @ MS_DESCRIPTORS.T, MS_LABELS)
+    assert positive.nonzero().tolist() == [[1, 0], [2, 3]]
+    assert negative.nonzero().tolist() == [[1, 2], [2, 1]]
+
+
+def test_multi_similarity_loss_matches_the_hand_computation():
+    per_anchor = math.log1p(math.exp(-0.8)) + math.log1p(math.exp(48.0)) / 50
+    loss = multi_similarity_loss(MS_DESCRIPTORS, MS_LABELS, alpha=1, beta=50, base=0, epsilon=0.1)
+    assert float(loss) == pytest.approx(2 * per_anchor / 4, rel=1e-6)
+    # base 0.5 shifts every similarity: log(1 + e^-(0.8 - 0.5)) + log(1 + e^(50 (0.96 - 0.5))) / 50
+    shifted = math.log1p(math.exp(-0.3)) + math.log1p(math.exp(50 * 0.46)) / 50
+    loss = multi_similarity_loss(MS_DESCRIPTORS, MS_LABELS, base=0.5)
+    assert float(loss) == pytest.approx(shifted / 2, rel=1e-5)
+
+
+def test_multi_similarity_gradient_pulls_places_together_and_apart():
+    x = MS_DESCRIPTORS.clone().requires_grad_(True)
+    multi_similarity_loss(x, MS_LABELS).backward()
+    step = torch.nn.functional.normalize(x.detach() - 0.01 * x.grad, dim=1)
+    similarity = step @ step.T
+    assert similarity[1, 0] > 0.8 and similarity[1, 2] < 0.96  # positive closer, negative away
+    with pytest.raises(SemlocInputError, match=r"must be \(N, D\) with labels \(N,\)"):
+        multi_similarity_loss(MS_DESCRIPTORS, MS_LABELS[:3])

@@ -5,6 +5,9 @@ disjoint train / val / test along the route, with a guard gap), and serves:
 - ``train_on="tuples"`` (place recognition): the train split's database and query
   images for the descriptor cache of the hard-negative miner, and images by row
   index for mined training tuples;
+- ``train_on="places"`` (the GSV-Cities recipe of MixVPR and BoQ): batches of
+  ``places_per_batch`` places x ``images_per_place`` images of the train rows (every
+  traversal and role), each sample carrying its ``place`` (:mod:`semloc.data.places`);
 - ``train_on="labelled_images"`` (segmentation, thesis Section 3.2): shuffled,
   jointly augmented (image, label map) batches of the train rows with a ``label_path``;
 - validation / test loaders, each with a ROLE (:meth:`GeoDataModule.loader_roles`):
@@ -48,10 +51,12 @@ from semloc.data.datasets import (
 from semloc.data.descriptor_data import ConcatenatedDescriptors, DescriptorDataset
 from semloc.data.loading import AUTO, Workers, loader_options
 from semloc.data.readers import read_dataset
-from semloc.data.splits import assign_geographic_splits
+from semloc.data.places import PlaceBatchSampler, PlaceLabelled, cut_places
+from semloc.data.splits import assign_geographic_splits, route_positions
 from semloc.data.table import GeoImageTable
 from semloc.errors import (
     FINITE_NON_NEGATIVE,
+    FINITE_POSITIVE,
     IMAGE_SIZE,
     Check,
     SemlocInputError,
@@ -70,11 +75,18 @@ DATA_RANGES: dict[str, Check] = {
     "num_workers": either(integer(0), one_of(AUTO)),
     "split_gap_m": FINITE_NON_NEGATIVE,
     "split_variant": integer(0),
+    "places_per_batch": integer(2),
+    "images_per_place": integer(2),
+    "place_radius_m": FINITE_POSITIVE,
+    "place_spacing_m": FINITE_POSITIVE,
 }
 """Checked when the datamodule is built: one line naming the field."""
 DATABASE, QUERIES, LABELLED = "database", "queries", "labelled"
 RETRIEVAL_ROLES = (DATABASE, QUERIES)
-TrainOn = Literal["tuples", "labelled_images"]
+TrainOn = Literal["tuples", "places", "labelled_images"]
+TRAIN_ON = ("tuples", "places", "labelled_images")
+RETRIEVAL_TRAINING = ("tuples", "places")
+"""The ``train_on`` modes of place recognition: their splits need database and queries."""
 DataModality = Literal["rgb", "segmentation", "descriptors"]
 
 
@@ -117,7 +129,14 @@ class GeoDataModule(L.LightningDataModule):
             :mod:`semloc.data.augment` (``none``, ``colour``, ``conditions``; ``true`` =
             ``colour``), checked here so a bad name fails before any training.
         train_on: ``tuples`` (place recognition: the task mines tuples from row
-            indices) or ``labelled_images`` (segmentation: image + label batches).
+            indices), ``places`` (place recognition: P places x K images a batch, for
+            the multi-similarity loss) or ``labelled_images`` (segmentation: image +
+            label batches).
+        places_per_batch, images_per_place: P and K of ``places`` (GSV-Cities: 120 x 4).
+        place_radius_m: ``places``: a place holds the train images within this distance
+            along the route of its centre.
+        place_spacing_m: ``places``: centres this far apart along the route (more than
+            twice ``place_radius_m``: neighbouring places share no image).
         generate: a SynthTown preset to generate into ``root`` when it does not exist
             (Lightning's ``prepare_data``), so a config runs on a fresh clone.
         generate_seed: seed of that generation.
@@ -149,11 +168,17 @@ class GeoDataModule(L.LightningDataModule):
         train_on: TrainOn = "tuples",
         descriptor_stores: Sequence[str] | None = None,
         train_queries_from: Sequence[str] = ("train",),
+        places_per_batch: int = 16,
+        images_per_place: int = 4,
+        place_radius_m: float = 5.0,
+        place_spacing_m: float = 15.0,
     ) -> None:
         super().__init__()
         check_fields(locals(), DATA_RANGES, prefix="data.")
-        if train_on not in ("tuples", "labelled_images"):
-            raise SemlocInputError(f"train_on must be tuples or labelled_images, got {train_on!r}")
+        if train_on not in TRAIN_ON:
+            raise SemlocInputError(f"data.train_on: one of {', '.join(TRAIN_ON)}, got {train_on!r}")
+        if train_on == "places" and modality == "descriptors":
+            raise SemlocInputError("data.train_on=places trains on images: modality rgb or segmentation")
         if train_on == "labelled_images" and modality != "rgb":
             raise SemlocInputError("train_on=labelled_images segments photographs: modality rgb")
         if (modality == "descriptors") != bool(descriptor_stores):
@@ -170,6 +195,8 @@ class GeoDataModule(L.LightningDataModule):
         self.descriptors = ConcatenatedDescriptors(descriptor_stores) if descriptor_stores else None
         self.tables: dict[str, tuple[GeoImageTable, GeoImageTable]] = {}
         self.labelled: dict[str, GeoImageTable] = {}
+        self.places: list[np.ndarray] = []  # train_on=places: rows of place_table per place
+        self.place_table: GeoImageTable | None = None
         self.predict_tables: list[GeoImageTable] = []
 
     # ---------------------------------------------------------------- set-up
@@ -212,7 +239,10 @@ class GeoDataModule(L.LightningDataModule):
                 table = self.read_table()
                 self.predict_tables = [table.select(traversal=t) for t in table.traversals]
             return
-        if self.tables or self.labelled:
+        places = stage in (None, "fit") and self.hparams.train_on == "places"
+        if self.tables or self.labelled:  # set up before (a validate before the fit)
+            if places and self.place_table is None:
+                self._cut_places(self.load_table())
             return
         table = self.read_table()
         asked = stage == "fit" or self.hparams.resplit  # what needs a (new) geographic cut
@@ -223,7 +253,7 @@ class GeoDataModule(L.LightningDataModule):
         else:
             table = self._split(table)
             splits = {split: table.rows_of_split(split) for split in SPLITS}
-        tuples = self.hparams.train_on == "tuples"
+        tuples = self.hparams.train_on in RETRIEVAL_TRAINING
         for split, rows in splits.items():
             if not rows.any():
                 continue
@@ -241,11 +271,29 @@ class GeoDataModule(L.LightningDataModule):
             return
         if tuples and ("train" not in self.tables or "val" not in self.tables):
             raise SemlocInputError(f"{table.source}: needs non-empty train and val splits")
+        if places:
+            self._cut_places(table)
         if not tuples and ("train" not in self.labelled or not self.loader_roles("val")):
             raise SemlocInputError(
                 f"{table.source}: train_on=labelled_images needs train images with a "
                 "label_path and a val split"
             )
+
+    def _cut_places(self, table: GeoImageTable) -> None:
+        """The place classes of the train rows of the split ``table``
+        (:func:`~semloc.data.places.cut_places`), positions along the route taken on the
+        whole table (the train section may wrap around the route's start)."""
+        hp = self.hparams
+        train_rows = table.rows_of_split("train")
+        positions = route_positions(table)[train_rows]
+        self.place_table = table.subset(train_rows)
+        self.places = cut_places(
+            positions,
+            self.place_table.latlon(),
+            hp.place_radius_m,
+            hp.place_spacing_m,
+            hp.images_per_place,
+        )
 
     def split(self, name: str) -> tuple[GeoImageTable, GeoImageTable]:
         """(database, queries) tables of split ``name``."""
@@ -342,7 +390,9 @@ class GeoDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         """``tuples``: shuffled batches of training-query row indices (the task mines their
-        tuples); ``labelled_images``: shuffled, augmented (image, label) batches."""
+        tuples); ``places``: P places x K images (:class:`~semloc.data.places.
+        PlaceBatchSampler`), each sample with its ``place``; ``labelled_images``:
+        shuffled, augmented (image, label) batches."""
         hp = self.hparams
         if hp.train_on == "labelled_images":
             data = self.labelled_dataset(self.labelled["train"], train=True)
@@ -354,6 +404,20 @@ class GeoDataModule(L.LightningDataModule):
                 **loader_options(hp.num_workers),
                 # DeepLabV3+'s image-pooling batch norm cannot train on a batch of one
                 drop_last=len(data) > hp.batch_size,
+            )
+        if hp.train_on == "places":
+            assert self.place_table is not None, "setup('fit') cuts the places"
+            places = PlaceLabelled(
+                self.dataset(self.place_table, train=True), self.places, len(self.place_table)
+            )
+            sampler = PlaceBatchSampler(
+                self.places, hp.places_per_batch, hp.images_per_place, augmentation_seed()
+            )
+            return DataLoader(
+                places,
+                batch_sampler=sampler,
+                worker_init_fn=reseed_worker,
+                **loader_options(hp.num_workers),
             )
         n_queries = sum(len(queries) for _, _, queries in self.training_queries())
         indices = cast(Dataset, torch.arange(n_queries))  # a Tensor indexes like a Dataset

@@ -49,6 +49,20 @@ def _reference_traversal(table: GeoImageTable, reference: str | None) -> str:
     return str(db["traversal"].value_counts().idxmax())
 
 
+def route_positions(table: GeoImageTable, reference: str | None = None) -> np.ndarray:
+    """Each row's position along the route, in metres: the along-track distance of its
+    nearest image of the reference traversal (``reference``, default: the database
+    traversal with most images), as the sections of :func:`assign_geographic_splits` are
+    cut. Where the route passes a place twice, a row takes the pass it is nearest to."""
+    if not table.has_positions:
+        raise SemlocInputError(f"{table.source}: positions along the route need lat/lon")
+    ref_name = _reference_traversal(table, reference)
+    ref = table.df[table.df["traversal"] == ref_name].sort_values("frame")
+    ref_latlon = ref[["lat", "lon"]].to_numpy(dtype=np.float64)
+    nearest, _ = nearest_neighbour(table.latlon(), ref_latlon)
+    return along_track_distance(ref_latlon)[nearest]
+
+
 def section_of(
     s: np.ndarray, length: float, fractions: Sequence[float], offset_m: float
 ) -> np.ndarray:

@@ -11,6 +11,7 @@ name                     cut                                         C     strid
 ``alexnet``              conv5, before its ReLU                      256   16      16,384
 ``vgg16``                conv5_3, before its ReLU                    512   16      32,768
 ``resnet18``             end of layer4                               512   32      32,768
+``resnet50``             end of layer3 (layer4 cropped)              1024  16      65,536
 ``mobilenet_v2``         end of stage7 (last inverted residual)      320   32      20,480
 ``efficientnet_lite0``   end of stage7 (last MBConv block)           320   32      20,480
 ``mobilenet_v2_stage5``  end of stage5 (MobileNetV2 cut early)       96    16      6,144
@@ -23,7 +24,9 @@ output is a linear (activation-free) projection, the counterpart of "conv5 befor
 ReLU", and gives a descriptor of AlexNet's order of size. ``mobilenet_v2_stage5``
 keeps only the first five stages (0.54 M of the 1.8 M parameters, stride 16, the same
 ImageNet file): the small backbone of the demo models in ``zoo/``, which must stay a few
-MB in the repository.
+MB in the repository. ``resnet50`` is cut after layer3, as MixVPR and BoQ crop it (1024
+channels at stride 16: the 20 x 20 map of a 320 x 320 image), so their published ResNet-50
+models load onto it (:mod:`semloc.models.published`); its weights come from a file.
 
 State-dict keys are those of the source network (torchvision, or the
 ``efficientnet-lite-pytorch`` package) for the kept part, so the original
@@ -239,11 +242,13 @@ def _vgg16() -> tuple[OrderedDict[str, nn.Module], Layers]:
     return OrderedDict(features=features), _conv_layers(features, blockwise=True)
 
 
-def _resnet18() -> tuple[OrderedDict[str, nn.Module], Layers]:
+def _resnet(depth: int, last_layer: int) -> tuple[OrderedDict[str, nn.Module], Layers]:
+    """torchvision's ResNet-``depth`` up to the end of ``layer<last_layer>``."""
     import torchvision
 
-    net = torchvision.models.resnet18()
-    names = ("conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4")
+    net = getattr(torchvision.models, f"resnet{depth}")()
+    stages = tuple(f"layer{i}" for i in range(1, last_layer + 1))
+    names = ("conv1", "bn1", "relu", "maxpool", *stages)
     modules = OrderedDict((n, getattr(net, n)) for n in names)
     layers: Layers = OrderedDict(stem=[net.conv1, net.bn1])
     layers.update((n, [getattr(net, n)]) for n in names[4:])
@@ -319,7 +324,12 @@ _MOBILENET_V2_FILE = _torchvision_file(
 _SPECS: dict[str, _Spec] = {
     "alexnet": _Spec(_alexnet, 256, _torchvision_file(_TORCHVISION + "alexnet-owt-7be5be79.pth")),
     "vgg16": _Spec(_vgg16, 512, _torchvision_file(_TORCHVISION + "vgg16-397923af.pth")),
-    "resnet18": _Spec(_resnet18, 512, _torchvision_file(_TORCHVISION + "resnet18-f37072fd.pth")),
+    "resnet18": _Spec(
+        partial(_resnet, 18, 4), 512, _torchvision_file(_TORCHVISION + "resnet18-f37072fd.pth")
+    ),
+    "resnet50": _Spec(
+        partial(_resnet, 50, 3), 1024, _torchvision_file(_TORCHVISION + "resnet50-0676ba61.pth")
+    ),
     "mobilenet_v2": _Spec(_mobilenet_v2, 320, _MOBILENET_V2_FILE),
     "efficientnet_lite0": _Spec(
         _efficientnet_lite0,

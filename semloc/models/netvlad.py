@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -28,7 +29,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from semloc.errors import SemlocInputError
-from semloc.models.backbones import build_backbone
 from semloc.models.inference import batch_images, evaluation_mode
 from semloc.models.pca import PCAProjection
 
@@ -71,6 +71,7 @@ class NetVLAD(nn.Module):
     are random and the buffer ``initialised`` (saved in the state dict) is False.
     """
 
+    name: ClassVar[str] = "netvlad"
     alpha: Tensor  # buffers
     initialised: Tensor
 
@@ -190,64 +191,68 @@ def sample_local_features(
 
 
 class PlaceRecognitionNet(nn.Module):
-    """Backbone -> NetVLAD -> optional PCA(+whitening): images ``(B, 3, H, W)`` ->
-    L2-normalised global descriptors ``(B, descriptor_dim)`` (LD-VL on RGB, SD-VL on
-    colour-coded segmentations: same network, thesis 3.4.1 / 3.4.2)."""
+    """Backbone -> aggregator -> optional PCA(+whitening): images ``(B, 3, H, W)`` ->
+    L2-normalised global descriptors ``(B, descriptor_dim)`` (LD on RGB, SD on
+    colour-coded segmentations: same network, thesis 3.4.1 / 3.4.2).
+
+    The aggregator is NetVLAD (the thesis) or one of :mod:`semloc.models.aggregators`
+    (GeM, MixVPR, BoQ): a module with ``name``, ``dim`` (input channels) and
+    ``output_dim``. It is registered under its ``name``, so the state-dict keys are
+    ``netvlad.*`` for NetVLAD as they always were (checkpoints and zoo bundles load
+    unchanged) and ``gem.*``, ``mixvpr.*``, ``boq.*`` for the others.
+    """
 
     def __init__(
-        self, backbone: nn.Module, netvlad: NetVLAD, projection: PCAProjection | None = None
+        self, backbone: nn.Module, aggregator: nn.Module, projection: PCAProjection | None = None
     ) -> None:
         super().__init__()
-        channels = getattr(backbone, "out_channels", netvlad.dim)
-        if channels != netvlad.dim:
+        name, dim = str(aggregator.name), int(aggregator.dim)
+        channels = getattr(backbone, "out_channels", dim)
+        if channels != dim:
             raise SemlocInputError(
-                f"NetVLAD dim {netvlad.dim} does not match the backbone's {channels} channels"
+                f"{name} dim {dim} does not match the backbone's {channels} channels"
             )
-        if projection is not None and projection.d_in != netvlad.output_dim:
+        output_dim = int(aggregator.output_dim)
+        if projection is not None and projection.d_in != output_dim:
             raise SemlocInputError(
-                f"PCA input dim {projection.d_in} does not match NetVLAD's {netvlad.output_dim}"
+                f"PCA input dim {projection.d_in} does not match {name}'s {output_dim}"
             )
-        self.backbone, self.netvlad, self.projection = backbone, netvlad, projection
+        self.backbone = backbone
+        self.add_module(name, aggregator)
+        self.aggregator_name = name
+        self.projection = projection
+
+    @property
+    def aggregator(self) -> nn.Module:
+        """The pooling layer (NetVLAD, GeM, MixVPR or BoQ)."""
+        return self._modules[self.aggregator_name]  # type: ignore[return-value]  # set in init
+
+    @property
+    def aggregator_dim(self) -> int:
+        """The aggregator's output size (before any projection)."""
+        return int(self.aggregator.output_dim)
 
     @property
     def descriptor_dim(self) -> int:
-        return self.projection.d_out if self.projection is not None else self.netvlad.output_dim
+        return self.projection.d_out if self.projection is not None else self.aggregator_dim
 
     def forward(self, images: Tensor) -> Tensor:
         return self.head(self.backbone(images))
 
     def head(self, features: Tensor) -> Tensor:
-        """NetVLAD (and the projection) on the backbone's local features."""
-        descriptors = self.netvlad(features)
+        """The aggregator (and the projection) on the backbone's local features."""
+        descriptors = self.aggregator(features)
         return self.projection(descriptors) if self.projection is not None else descriptors
 
     def check_initialised(self, allow_uninitialised: bool = False) -> None:
-        """Refuse to train or extract with random centroids unless explicitly allowed."""
-        if not allow_uninitialised and not bool(self.netvlad.initialised):
+        """Refuse to train or extract with random NetVLAD centroids unless explicitly
+        allowed (the other aggregators need no clustering step)."""
+        aggregator = self.aggregator
+        if not isinstance(aggregator, NetVLAD) or allow_uninitialised:
+            return
+        if not bool(aggregator.initialised):
             raise SemlocInputError(
                 "NetVLAD centroids are not initialised: run the clustering step "
                 "(sample_local_features -> kmeans_centroids -> NetVLAD.initialise) "
                 "or set allow_uninitialised"
             )
-
-
-def build_place_recognition_net(
-    backbone: str,
-    pretrained: str | None = None,
-    trainable_from: str | None = None,
-    num_clusters: int = 64,
-    pca_dim: int | None = None,
-    pca_whiten: bool = True,
-    normalize_input: bool = True,
-) -> PlaceRecognitionNet:
-    """Backbone ``backbone`` (:func:`~semloc.models.backbones.build_backbone`) + NetVLAD with
-    ``num_clusters`` clusters + an (unfitted) ``pca_dim`` projection when given.
-
-    The one constructor of the network, shared by training
-    (:class:`~semloc.tasks.place_recognition.PlaceRecognitionModule`) and by zoo bundles,
-    which rebuild it from these arguments and then load its weights.
-    """
-    features = build_backbone(backbone, pretrained, trainable_from)
-    netvlad = NetVLAD(num_clusters, dim=features.out_channels, normalize_input=normalize_input)
-    projection = PCAProjection(netvlad.output_dim, pca_dim, pca_whiten) if pca_dim else None
-    return PlaceRecognitionNet(features, netvlad, projection)

@@ -90,8 +90,11 @@ def _model_id(checkpoint: Path, module: PlaceRecognitionModule, datamodule: GeoD
     hp, dm = module.hparams, datamodule.hparams
     height, width = dm.image_size
     projection = f",pca{module.net.descriptor_dim}" if module.net.projection is not None else ""
+    net = module.net
+    # NetVLAD by its K (as every store made before the other aggregators), others by size
+    size = net.aggregator.num_clusters if hp.aggregator == "netvlad" else net.aggregator_dim
     return (
-        f"{checkpoint.stem}[{hp.backbone},netvlad{hp.num_clusters}{projection},"
+        f"{checkpoint.stem}[{hp.backbone},{hp.aggregator}{size}{projection},"
         f"{dm.modality},{height}x{width}]"
     )
 

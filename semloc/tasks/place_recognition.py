@@ -1,8 +1,12 @@
-"""PlaceRecognitionModule: NetVLAD trained with the triplet ranking loss (thesis Section 3.4).
+"""PlaceRecognitionModule: NetVLAD trained with the triplet ranking loss (thesis Section 3.4),
+or any aggregator of :mod:`semloc.models.aggregators` with either loss.
 
 One class for LD-VL (RGB input) and SD-VL (colour-coded segmentation input): the
-datamodule's ``modality`` decides what the network sees. Training follows the
-thesis: each step takes ``batch_size`` training queries, pairs each with its
+datamodule's ``modality`` decides what the network sees, ``aggregator`` how its feature
+map is pooled (NetVLAD by default; GeM, MixVPR, BoQ) and ``loss`` how it learns:
+
+- ``triplet`` (the default) follows the thesis, with the datamodule's
+  ``train_on="tuples"``: each step takes ``batch_size`` training queries, pairs each with its
 nearest-GPS positive (Eq. 3.2) and its 10 hardest negatives beyond the TNS (Eq. 3.5)
 drawn from a descriptor cache of the training split that is recomputed every
 ``cache_refresh`` queries (and, by default, at the start of every epoch), and
@@ -10,31 +14,47 @@ minimises Eq. 3.4. Mining runs here, in the main
 process, with no gradients and in eval mode; its state is saved in checkpoints. With
 several processes (``--trainer.strategy ddp``) each rank mines the queries of its share
 of the batches against one cache that the ranks compute together (docs/training.md).
+- ``multi_similarity``, with ``train_on="places"``: each step takes P places x K images
+  of the training section (:mod:`semloc.data.places`) and minimises the multi-similarity
+  loss over the pairs it mines in the batch (the GSV-Cities recipe of MixVPR and BoQ).
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
 from semloc.data.datamodule import GeoDataModule, attached_datamodule
 from semloc.data.table import GeoImageTable
-from semloc.errors import Check, SemlocInputError, check_fields, integer, one_of, optional
+from semloc.errors import (
+    FINITE_NON_NEGATIVE,
+    FINITE_POSITIVE,
+    Check,
+    SemlocInputError,
+    check_fields,
+    integer,
+    number,
+    one_of,
+    optional,
+)
 from semloc.io import write_with_atomic
 from semloc.models import (
+    AGGREGATOR_NAMES,
+    NetVLAD,
     build_place_recognition_net,
     fit_pca,
     kmeans_centroids,
     sample_local_features,
 )
+from semloc.models.aggregators import check_aggregator_arguments
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
 from semloc.training.distributed import gather_objects, gather_rows, rank_rows, sum_over_ranks
-from semloc.training.losses import triplet_ranking_loss
+from semloc.training.losses import multi_similarity_loss, triplet_ranking_loss
 from semloc.training.mining import (
     CACHE_DTYPES,
     HardNegativeMiner,
@@ -45,9 +65,18 @@ from semloc.training.mining import (
 from semloc.training.tuple_inputs import Row, TupleInputs
 
 MINER_KEY = "semloc_miner"
+Loss = Literal["triplet", "multi_similarity"]
+LOSS_DATA = {"triplet": "tuples", "multi_similarity": "places"}
+"""The datamodule's ``train_on`` each loss trains from."""
 PLACE_RECOGNITION_RANGES: dict[str, Check] = {
     **OPTIMISER_RANGES,
     **TRIPLET_RANGES,
+    "aggregator": one_of(*AGGREGATOR_NAMES),
+    "loss": one_of(*LOSS_DATA),
+    "ms_alpha": FINITE_POSITIVE,
+    "ms_beta": FINITE_POSITIVE,
+    "ms_base": number(-1, 1),
+    "ms_epsilon": FINITE_NON_NEGATIVE,
     "num_clusters": integer(1, MAX_CLUSTERS),
     "cache_refresh": integer(1),
     "candidate_pool": optional(integer(1)),
@@ -62,14 +91,25 @@ PLACE_RECOGNITION_RANGES: dict[str, Check] = {
 
 
 class PlaceRecognitionModule(RetrievalTask):
-    """Backbone + NetVLAD (+ optional PCA later) trained for localization.
+    """Backbone + aggregator (+ optional PCA later) trained for localization.
 
     Args:
         backbone: ``alexnet`` (conv5, 16K-d with K=64), ``vgg16`` (conv5_3, 32K-d),
-            ``resnet18``, ``mobilenet_v2``, ``efficientnet_lite0``.
+            ``resnet18``, ``resnet50`` (cut after layer3), ``mobilenet_v2``,
+            ``efficientnet_lite0``.
         pretrained: ``imagenet`` (local weight files only), a state-dict path, or None.
         trainable_from: freeze the layers before this one (thesis: conv2 / conv5_1).
         num_clusters: NetVLAD K (64).
+        aggregator: ``netvlad`` (the thesis), ``gem``, ``mixvpr`` or ``boq``
+            (:mod:`semloc.models.aggregators`).
+        aggregator_args: that aggregator's arguments (its output size among them), e.g.
+            ``{output_dim: 256}`` for GeM, ``{grid: [8, 10], out_channels: 256, out_rows:
+            4}`` for MixVPR; checked against the registry.
+        loss: ``triplet`` (Eq. 3.4 on mined tuples; data ``train_on: tuples``) or
+            ``multi_similarity`` (online in-batch mining; data ``train_on: places``).
+        ms_alpha, ms_beta, ms_base, ms_epsilon: the multi-similarity loss and miner
+            (1, 50, 0, 0.1 as MixVPR and BoQ; :func:`~semloc.training.losses.
+            multi_similarity_loss`).
         margin: m of Eq. 3.4 (0.1).
         lr, momentum, weight_decay: SGD (thesis: 1e-4, 0.9, 1e-3).
         tns_m: negatives are farther than this (25 m RobotCar, 70 m Malaga).
@@ -139,12 +179,27 @@ class PlaceRecognitionModule(RetrievalTask):
         seed: int = 0,
         pca_dim: int | None = None,
         pca_whiten: bool = True,
+        aggregator: str = "netvlad",
+        aggregator_args: dict[str, Any] | None = None,
+        loss: Loss = "triplet",
+        ms_alpha: float = 1.0,
+        ms_beta: float = 50.0,
+        ms_base: float = 0.0,
+        ms_epsilon: float = 0.1,
     ) -> None:
         super().__init__()
         check_fields(locals(), PLACE_RECOGNITION_RANGES, prefix="model.init_args.")
+        check_aggregator_arguments(aggregator, aggregator_args, "model.init_args.aggregator_args.")
         self.save_hyperparameters()
         self.net = build_place_recognition_net(
-            backbone, pretrained, trainable_from, num_clusters, pca_dim, pca_whiten
+            backbone,
+            pretrained,
+            trainable_from,
+            num_clusters,
+            pca_dim,
+            pca_whiten,
+            aggregator=aggregator,
+            aggregator_args=aggregator_args,
         )
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.net.to(memory_format=self.memory_format)
@@ -152,9 +207,27 @@ class PlaceRecognitionModule(RetrievalTask):
         self._pending_miner_state: dict | None = None
 
     # ---------------------------------------------------------------- set-up
+    @property
+    def netvlad(self) -> NetVLAD | None:
+        """The NetVLAD layer, which needs its centroids clustered; None for the others."""
+        aggregator = self.net.aggregator
+        return aggregator if isinstance(aggregator, NetVLAD) else None
+
     def setup(self, stage: str) -> None:
         if stage != "fit":
             return
+        hp = self.hparams
+        train_on = attached_datamodule(self.trainer).hparams.train_on
+        if train_on != LOSS_DATA[hp.loss]:
+            raise SemlocInputError(
+                f"model.init_args.loss {hp.loss} trains on data.train_on: "
+                f"{LOSS_DATA[hp.loss]}, not {train_on}"
+            )
+        if hp.loss == "triplet":
+            self._setup_miner()
+
+    def _setup_miner(self) -> None:
+        """The hard-negative miner and the tuple inputs of the triplet loss."""
         hp = self.hparams
         database, queries = attached_datamodule(self.trainer).split("train")
         self.miner = HardNegativeMiner(
@@ -186,13 +259,18 @@ class PlaceRecognitionModule(RetrievalTask):
         )
 
     def on_fit_start(self) -> None:
-        """Cluster centroids (after any checkpoint restore), then refuse random ones."""
-        assert self.miner is not None, "setup('fit') creates the miner"
-        if not bool(self.net.netvlad.initialised) and not self.hparams.allow_uninitialised:
-            if self.trainer.is_global_zero:
-                self.initialise_centroids(attached_datamodule(self.trainer))
-            self._netvlad_from_rank_zero()
+        """Cluster NetVLAD's centroids (after any checkpoint restore), then refuse random ones."""
+        netvlad = self.netvlad
+        if netvlad is not None and not bool(netvlad.initialised):
+            if not self.hparams.allow_uninitialised:
+                if self.trainer.is_global_zero:
+                    self.initialise_centroids(attached_datamodule(self.trainer))
+                self._netvlad_from_rank_zero()
         self.net.check_initialised(self.hparams.allow_uninitialised)
+        if self.miner is None:  # multi-similarity: no tuples to mine
+            places = attached_datamodule(self.trainer).places
+            self.print(f"training places: {len(places)}")
+            return
         self.print(
             f"training queries: {len(self.miner.usable_queries)} usable, "
             f"{self.miner.n_dropped} dropped (no positive within "
@@ -204,31 +282,41 @@ class PlaceRecognitionModule(RetrievalTask):
     def _netvlad_from_rank_zero(self) -> None:
         """With several processes, every rank takes rank 0's NetVLAD layer (centroids,
         alpha), which only rank 0 clustered (and cached): all ranks train the same weights."""
-        if self.trainer.world_size > 1:
-            state = {k: v.cpu() for k, v in self.net.netvlad.state_dict().items()}
-            self.net.netvlad.load_state_dict(self.trainer.strategy.broadcast(state))
+        netvlad = self.netvlad
+        if self.trainer.world_size > 1 and netvlad is not None:
+            state = {k: v.cpu() for k, v in netvlad.state_dict().items()}
+            netvlad.load_state_dict(self.trainer.strategy.broadcast(state))
 
     def _centroid_key(self, dm: GeoDataModule) -> dict:
         hp = self.hparams
         return {
             "backbone": hp.backbone,
             "pretrained": str(hp.pretrained),
-            "num_clusters": hp.num_clusters,
+            "num_clusters": self._require_netvlad().num_clusters,
             "modality": dm.hparams.modality,
             "data": str(dm.root),
             "image_size": list(dm.hparams.image_size),
             "seed": hp.seed,
         }
 
+    def _require_netvlad(self) -> NetVLAD:
+        netvlad = self.netvlad
+        if netvlad is None:
+            raise SemlocInputError(
+                f"{self.hparams.aggregator} has no centroids to cluster: only NetVLAD does"
+            )
+        return netvlad
+
     def initialise_centroids(self, dm: GeoDataModule) -> None:
         """k-means on local features of ``dm``'s training database images, cached on disk."""
         hp = self.hparams
+        netvlad = self._require_netvlad()
         cache = Path(hp.centroids_cache) if hp.centroids_cache else None
         key = self._centroid_key(dm)
         if cache is not None and cache.is_file():
             saved = torch.load(cache, weights_only=True)
             if saved.get("key") == key:
-                self.net.netvlad.initialise(saved["centroids"], alpha=float(saved["alpha"]))
+                netvlad.initialise(saved["centroids"], alpha=float(saved["alpha"]))
                 self.print(f"NetVLAD centroids loaded from {cache}")
                 return
         database, _ = dm.split("train")
@@ -242,10 +330,10 @@ class PlaceRecognitionModule(RetrievalTask):
                 max_images=hp.centroid_images,
                 seed=hp.seed,
             )
-        centroids = kmeans_centroids(features, hp.num_clusters, seed=hp.seed)
-        self.net.netvlad.initialise(centroids, features)
+        centroids = kmeans_centroids(features, netvlad.num_clusters, seed=hp.seed)
+        netvlad.initialise(centroids, features)
         if cache is not None:
-            state = {"key": key, "centroids": centroids, "alpha": float(self.net.netvlad.alpha)}
+            state = {"key": key, "centroids": centroids, "alpha": float(netvlad.alpha)}
             write_with_atomic(cache, lambda p: torch.save(state, p))
 
     def fit_projection(self, descriptors: torch.Tensor) -> None:
@@ -263,7 +351,8 @@ class PlaceRecognitionModule(RetrievalTask):
         """The per-epoch refresh (``refresh_each_epoch``): taken when queries were mined
         since the last one, so that a fresh cache (the first epoch's, a resumed one's) is
         not computed twice."""
-        assert self.miner is not None, "setup('fit') creates the miner"
+        if self.miner is None:  # multi-similarity: no cache
+            return
         stale = self.miner.has_cache and self.miner.queries_since_refresh > 0
         if self.hparams.refresh_each_epoch and stale:
             self.refresh_cache()
@@ -349,7 +438,31 @@ class PlaceRecognitionModule(RetrievalTask):
         rows += [("database", int(j)) for j in negatives]
         return rows, mask.to(self.device)
 
-    def training_step(self, batch: torch.Tensor, batch_idx: int) -> torch.Tensor | None:
+    def training_step(
+        self, batch: torch.Tensor | dict, batch_idx: int
+    ) -> torch.Tensor | None:
+        if self.hparams.loss == "multi_similarity":
+            assert isinstance(batch, dict), "train_on=places yields image batches"
+            return self._multi_similarity_step(batch)
+        assert isinstance(batch, torch.Tensor), "train_on=tuples yields query indices"
+        return self._triplet_step(batch)
+
+    def _multi_similarity_step(self, batch: dict) -> torch.Tensor:
+        """The multi-similarity loss of a batch of P places x K images."""
+        hp = self.hparams
+        loss = multi_similarity_loss(
+            self.embed(batch),
+            batch["place"],
+            alpha=hp.ms_alpha,
+            beta=hp.ms_beta,
+            base=hp.ms_base,
+            epsilon=hp.ms_epsilon,
+        )
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["place"]))
+        return loss
+
+    def _triplet_step(self, batch: torch.Tensor) -> torch.Tensor | None:
+        """Eq. 3.4 of the tuples mined for a batch of training-query indices."""
         assert self.miner is not None, "setup('fit') creates the miner"
         if self.miner.needs_refresh(cache_refresh=self.hparams.cache_refresh):
             self.refresh_cache()

@@ -1,4 +1,7 @@
-"""The weakly supervised triplet ranking loss of NetVLAD (thesis Eq. 3.4)."""
+"""The losses of place-recognition training: the weakly supervised triplet ranking loss of
+NetVLAD (thesis Eq. 3.4, on tuples with cached hard negatives) and the multi-similarity
+loss with online in-batch mining (Wang et al., CVPR 2019; on batches of place classes,
+the GSV-Cities recipe of MixVPR and BoQ)."""
 
 from __future__ import annotations
 
@@ -67,3 +70,66 @@ def semi_hard_mask(query: Tensor, positive: Tensor, negatives: Tensor) -> Tensor
         d2_positive = (query - positive).pow(2).sum(-1)
         d2_negatives = (query[:, None] - negatives).pow(2).sum(-1)
         return d2_negatives > d2_positive[:, None]
+
+
+def multi_similarity_pairs(
+    similarity: Tensor, labels: Tensor, epsilon: float = 0.1
+) -> tuple[Tensor, Tensor]:
+    """The multi-similarity miner: ``(N, N)`` masks of the positive and negative pairs
+    kept for each anchor (row), no gradient.
+
+    With ``S`` the similarities, a positive pair ``(i, j)`` (same label, ``j != i``) is kept
+    when ``S_ij - epsilon < max_k S_ik`` over the anchor's negatives (it is not already
+    clearly closer than every negative), a negative pair ``(i, k)`` when
+    ``S_ik + epsilon > min_j S_ij`` over its positives (it comes within ``epsilon`` of the
+    hardest positive). An anchor without positives or without negatives keeps none.
+    """
+    with torch.no_grad():
+        same = labels[:, None] == labels[None, :]
+        eye = torch.eye(len(labels), dtype=torch.bool, device=labels.device)
+        positive, negative = same & ~eye, ~same
+        inf = torch.tensor(float("inf"), dtype=similarity.dtype, device=similarity.device)
+        hardest_negative = torch.where(negative, similarity, -inf).amax(1, keepdim=True)
+        hardest_positive = torch.where(positive, similarity, inf).amin(1, keepdim=True)
+        keep_positive = positive & (similarity - epsilon < hardest_negative)
+        keep_negative = negative & (similarity + epsilon > hardest_positive)
+    return keep_positive, keep_negative
+
+
+def _log_one_plus_sum_exp(values: Tensor, mask: Tensor) -> Tensor:
+    """Per row, ``log(1 + sum_j exp(values_ij))`` over the masked entries (0 for none),
+    computed stably."""
+    masked = torch.where(mask, values, torch.full_like(values, float("-inf")))
+    return torch.logsumexp(torch.cat([masked, torch.zeros_like(values[:, :1])], dim=1), dim=1)
+
+
+def multi_similarity_loss(
+    descriptors: Tensor,
+    labels: Tensor,
+    alpha: float = 1.0,
+    beta: float = 50.0,
+    base: float = 0.0,
+    epsilon: float = 0.1,
+) -> Tensor:
+    """The multi-similarity loss of ``(N, D)`` L2-normalised descriptors with place
+    ``labels`` ``(N,)``, its pairs mined in the batch (:func:`multi_similarity_pairs`).
+
+    With cosine similarities ``S = X X^T`` and each anchor's kept positives ``P_i`` and
+    negatives ``N_i``::
+
+        L_i = 1/alpha log(1 + sum_{P_i} exp(-alpha (S_ij - base)))
+            + 1/beta  log(1 + sum_{N_i} exp( beta (S_ik - base)))
+
+    averaged over the ``N`` anchors (anchors with no kept pair add 0). The defaults are
+    those MixVPR and BoQ train with (alpha 1, beta 50, base 0, miner epsilon 0.1).
+    """
+    if descriptors.ndim != 2 or labels.shape != descriptors.shape[:1]:
+        raise SemlocInputError(
+            f"descriptors {tuple(descriptors.shape)} must be (N, D) with labels (N,), "
+            f"got labels {tuple(labels.shape)}"
+        )
+    similarity = descriptors @ descriptors.T
+    keep_positive, keep_negative = multi_similarity_pairs(similarity, labels, epsilon)
+    pulled = _log_one_plus_sum_exp(-alpha * (similarity - base), keep_positive) / alpha
+    pushed = _log_one_plus_sum_exp(beta * (similarity - base), keep_negative) / beta
+    return (pulled + pushed).mean()
