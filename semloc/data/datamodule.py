@@ -50,8 +50,8 @@ from semloc.data.datasets import (
 )
 from semloc.data.descriptor_data import ConcatenatedDescriptors, DescriptorDataset
 from semloc.data.loading import AUTO, Workers, loader_options
-from semloc.data.readers import read_dataset
 from semloc.data.places import PlaceBatchSampler, PlaceLabelled, cut_places
+from semloc.data.readers import read_dataset
 from semloc.data.splits import assign_geographic_splits, route_positions
 from semloc.data.table import GeoImageTable
 from semloc.errors import (
@@ -176,9 +176,10 @@ class GeoDataModule(L.LightningDataModule):
         super().__init__()
         check_fields(locals(), DATA_RANGES, prefix="data.")
         if train_on not in TRAIN_ON:
-            raise SemlocInputError(f"data.train_on: one of {', '.join(TRAIN_ON)}, got {train_on!r}")
+            expected = ", ".join(TRAIN_ON)
+            raise SemlocInputError(f"data.train_on: one of {expected}, got {train_on!r}")
         if train_on == "places" and modality == "descriptors":
-            raise SemlocInputError("data.train_on=places trains on images: modality rgb or segmentation")
+            raise SemlocInputError("data.train_on=places trains on images: rgb or segmentation")
         if train_on == "labelled_images" and modality != "rgb":
             raise SemlocInputError("train_on=labelled_images segments photographs: modality rgb")
         if (modality == "descriptors") != bool(descriptor_stores):

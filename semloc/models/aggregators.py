@@ -46,7 +46,7 @@ from semloc.models.backbones import build_backbone
 from semloc.models.boq import BoQ
 from semloc.models.gem import GeM
 from semloc.models.mixvpr import MixVPR
-from semloc.models.netvlad import MAX_CLUSTERS, NetVLAD, PlaceRecognitionNet
+from semloc.models.netvlad import MAX_CLUSTERS, NetVLAD, PlaceRecognitionNet, aggregator_size
 from semloc.models.pca import PCAProjection
 
 MAX_WIDTH = 4096
@@ -100,9 +100,7 @@ def check_aggregator_arguments(
     """``arguments`` of aggregator ``name`` as a dict, or a one-line error naming the
     unknown aggregator, the unknown argument or the bad value (after ``prefix``)."""
     if name not in AGGREGATORS:
-        raise SemlocInputError(
-            f"unknown aggregator {name!r}; valid: {', '.join(AGGREGATOR_NAMES)}"
-        )
+        raise SemlocInputError(f"unknown aggregator {name!r}; valid: {', '.join(AGGREGATOR_NAMES)}")
     if arguments is not None and not isinstance(arguments, Mapping):
         raise SemlocInputError(f"{prefix.rstrip('.')}: expected a mapping, got {arguments!r}")
     given = dict(arguments or {})
@@ -123,9 +121,7 @@ def _check_heads(arguments: Mapping[str, Any], prefix: str) -> None:
     width = arguments.get("proj_channels", 512)
     heads = arguments.get("heads") or max(1, width // 64)
     if width % heads:
-        raise SemlocInputError(
-            f"{prefix}heads: {heads} heads do not divide proj_channels {width}"
-        )
+        raise SemlocInputError(f"{prefix}heads: {heads} heads do not divide proj_channels {width}")
 
 
 def build_aggregator(name: str, dim: int, arguments: Mapping[str, Any] | None = None) -> nn.Module:
@@ -160,6 +156,6 @@ def build_place_recognition_net(
         arguments = {"num_clusters": num_clusters, "normalize_input": normalize_input, **arguments}
     features = build_backbone(backbone, pretrained, trainable_from)
     pooling = build_aggregator(aggregator, features.out_channels, arguments)
-    output_dim = int(pooling.output_dim)
+    output_dim = aggregator_size(pooling, "output_dim")
     projection = PCAProjection(output_dim, pca_dim, pca_whiten) if pca_dim else None
     return PlaceRecognitionNet(features, pooling, projection)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -190,6 +190,13 @@ def sample_local_features(
     return torch.cat(samples)
 
 
+def aggregator_size(aggregator: nn.Module, field: str) -> Any:
+    """An aggregator's ``name`` (str), ``dim`` or ``output_dim`` (int): the fields every
+    aggregator module has (``nn.Module`` attributes are untyped to mypy)."""
+    value = getattr(aggregator, field)
+    return str(value) if field == "name" else int(value)
+
+
 class PlaceRecognitionNet(nn.Module):
     """Backbone -> aggregator -> optional PCA(+whitening): images ``(B, 3, H, W)`` ->
     L2-normalised global descriptors ``(B, descriptor_dim)`` (LD on RGB, SD on
@@ -202,17 +209,19 @@ class PlaceRecognitionNet(nn.Module):
     unchanged) and ``gem.*``, ``mixvpr.*``, ``boq.*`` for the others.
     """
 
+    netvlad: NetVLAD  # the submodule of that name, when the aggregator is NetVLAD
+
     def __init__(
         self, backbone: nn.Module, aggregator: nn.Module, projection: PCAProjection | None = None
     ) -> None:
         super().__init__()
-        name, dim = str(aggregator.name), int(aggregator.dim)
+        name, dim = aggregator_size(aggregator, "name"), aggregator_size(aggregator, "dim")
         channels = getattr(backbone, "out_channels", dim)
         if channels != dim:
             raise SemlocInputError(
                 f"{name} dim {dim} does not match the backbone's {channels} channels"
             )
-        output_dim = int(aggregator.output_dim)
+        output_dim = aggregator_size(aggregator, "output_dim")
         if projection is not None and projection.d_in != output_dim:
             raise SemlocInputError(
                 f"PCA input dim {projection.d_in} does not match {name}'s {output_dim}"
@@ -230,7 +239,7 @@ class PlaceRecognitionNet(nn.Module):
     @property
     def aggregator_dim(self) -> int:
         """The aggregator's output size (before any projection)."""
-        return int(self.aggregator.output_dim)
+        return aggregator_size(self.aggregator, "output_dim")
 
     @property
     def descriptor_dim(self) -> int:

@@ -261,11 +261,11 @@ class PlaceRecognitionModule(RetrievalTask):
     def on_fit_start(self) -> None:
         """Cluster NetVLAD's centroids (after any checkpoint restore), then refuse random ones."""
         netvlad = self.netvlad
-        if netvlad is not None and not bool(netvlad.initialised):
-            if not self.hparams.allow_uninitialised:
-                if self.trainer.is_global_zero:
-                    self.initialise_centroids(attached_datamodule(self.trainer))
-                self._netvlad_from_rank_zero()
+        random = netvlad is not None and not bool(netvlad.initialised)
+        if random and not self.hparams.allow_uninitialised:
+            if self.trainer.is_global_zero:
+                self.initialise_centroids(attached_datamodule(self.trainer))
+            self._netvlad_from_rank_zero()
         self.net.check_initialised(self.hparams.allow_uninitialised)
         if self.miner is None:  # multi-similarity: no tuples to mine
             places = attached_datamodule(self.trainer).places
@@ -438,9 +438,7 @@ class PlaceRecognitionModule(RetrievalTask):
         rows += [("database", int(j)) for j in negatives]
         return rows, mask.to(self.device)
 
-    def training_step(
-        self, batch: torch.Tensor | dict, batch_idx: int
-    ) -> torch.Tensor | None:
+    def training_step(self, batch: torch.Tensor | dict, batch_idx: int) -> torch.Tensor | None:
         if self.hparams.loss == "multi_similarity":
             assert isinstance(batch, dict), "train_on=places yields image batches"
             return self._multi_similarity_step(batch)

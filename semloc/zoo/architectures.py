@@ -18,8 +18,8 @@ import torch
 from torch import nn
 
 from semloc.errors import SemlocInputError
-from semloc.models.fusion import FusionNet
 from semloc.models.aggregators import build_place_recognition_net
+from semloc.models.fusion import FusionNet
 from semloc.models.netvlad import PlaceRecognitionNet
 from semloc.models.segmentation import SegmentationNet, build_deeplabv3plus
 from semloc.models.weighted_fusion import WeightedFusionNet
