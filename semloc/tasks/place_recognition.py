@@ -52,6 +52,7 @@ from semloc.models import (
 )
 from semloc.models.aggregators import check_aggregator_arguments
 from semloc.models.netvlad import MAX_CLUSTERS
+from semloc.models.published import PUBLISHED, check_published, read_published
 from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
 from semloc.training.distributed import gather_objects, gather_rows, rank_rows, sum_over_ranks
 from semloc.training.losses import multi_similarity_loss, triplet_ranking_loss
@@ -105,6 +106,9 @@ class PlaceRecognitionModule(RetrievalTask):
         aggregator_args: that aggregator's arguments (its output size among them), e.g.
             ``{output_dim: 256}`` for GeM, ``{grid: [8, 10], out_channels: 256, out_rows:
             4}`` for MixVPR; checked against the registry.
+        published_weights: the authors' released MixVPR or BoQ ResNet-50 file, by path,
+            to start from (backbone ``resnet50``, ``aggregator`` ``mixvpr`` / ``boq`` with
+            the file's arguments: :mod:`semloc.models.published` checks every shape).
         loss: ``triplet`` (Eq. 3.4 on mined tuples; data ``train_on: tuples``) or
             ``multi_similarity`` (online in-batch mining; data ``train_on: places``).
         ms_alpha, ms_beta, ms_base, ms_epsilon: the multi-similarity loss and miner
@@ -181,6 +185,7 @@ class PlaceRecognitionModule(RetrievalTask):
         pca_whiten: bool = True,
         aggregator: str = "netvlad",
         aggregator_args: dict[str, Any] | None = None,
+        published_weights: str | None = None,
         loss: Loss = "triplet",
         ms_alpha: float = 1.0,
         ms_beta: float = 50.0,
@@ -201,12 +206,25 @@ class PlaceRecognitionModule(RetrievalTask):
             aggregator=aggregator,
             aggregator_args=aggregator_args,
         )
+        if published_weights is not None:
+            self._load_published(published_weights)
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.net.to(memory_format=self.memory_format)
         self.miner: HardNegativeMiner | None = None
         self._pending_miner_state: dict | None = None
 
     # ---------------------------------------------------------------- set-up
+    def _load_published(self, path: str) -> None:
+        """The authors' weights onto the network, every shape checked first."""
+        hp = self.hparams
+        if hp.aggregator not in PUBLISHED or hp.backbone != "resnet50":
+            raise SemlocInputError(
+                f"model.init_args.published_weights: {', '.join(PUBLISHED)} files hold a "
+                f"resnet50 backbone and that aggregator, not {hp.backbone} + {hp.aggregator}"
+            )
+        weights = check_published(self.net, read_published(path, hp.aggregator), path)
+        self.net.load_state_dict(weights, strict=False)  # every tensor of the net checked
+
     @property
     def netvlad(self) -> NetVLAD | None:
         """The NetVLAD layer, which needs its centroids clustered; None for the others."""
