@@ -6,13 +6,18 @@ conv1 frozen):
 GeM and BoQ with the triplet loss on mined tuples, MixVPR with the multi-similarity loss
 on place classes, so both recipes are exercised. Val recall@1 is over 30 queries."""
 
+from pathlib import Path
+
 import lightning as L
 import pytest
+import torch
 
 from semloc.callbacks.retrieval_validation import RetrievalValidation
+from semloc.cli import main
 from semloc.data.datamodule import GeoDataModule
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "netvlad"
 FITS = {
     # aggregator: (aggregator_args, loss, lr, steps)
     "gem": ({}, "triplet", 0.01, 40),
@@ -74,3 +79,35 @@ def test_training_beats_the_untrained_network(fits, aggregator):
     # measured on the AMD EPYC of this project: gem 0.367 -> 0.600, mixvpr 0.367 -> 0.633,
     # boq 0.300 -> 0.567 (30 queries: one query is 0.033)
     assert after >= before + 0.1
+
+
+PLACES_ON_TINY = [  # tiny's training section is ~40 m: smaller places, fewer a batch
+    "--data.places_per_batch=2",
+    "--data.images_per_place=3",
+    "--data.place_radius_m=2.5",
+    "--data.place_spacing_m=7",
+]
+
+
+@pytest.mark.parametrize("config", ["synthtown_rgb_mixvpr.yaml", "synthtown_seg_boq.yaml"])
+def test_the_aggregator_configs_fit_through_the_command_line(synthtown_tiny, tmp_path, config):
+    """``semloc fit --config FILE --trainer.max_epochs=1 --trainer.limit_train_batches=2``
+    (on tiny, logging under tmp_path): the checkpoint holds the aggregator and its recall."""
+    runs = tmp_path / "runs"
+    argv = [
+        "fit", "--config", str(CONFIGS / config), "--trainer.max_epochs=1",
+        "--trainer.limit_train_batches=2", "--trainer.check_val_every_n_epoch=1",
+        f"--data.root={synthtown_tiny}", "--data.generate=null", "--data.resplit=true",
+        "--data.split_gap_m=10", "--data.image_size=[72,96]", *PLACES_ON_TINY,
+        f"--trainer.default_root_dir={runs}", f"--trainer.logger.init_args.save_dir={runs}",
+        "--trainer.enable_progress_bar=false",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    [last] = runs.rglob("last.ckpt")
+    state = torch.load(last, map_location="cpu", weights_only=False)
+    aggregator = config.removesuffix(".yaml").rsplit("_", 1)[1]
+    assert state["hyper_parameters"]["aggregator"] == aggregator
+    assert any(k.startswith(f"net.{aggregator}.") for k in state["state_dict"])
+    assert state["global_step"] == 2
+    [best] = runs.rglob("best-*.ckpt")
+    assert best.is_file()  # chosen by val/recall@5, as NetVLAD's
