@@ -111,3 +111,15 @@ def test_the_aggregator_configs_fit_through_the_command_line(synthtown_tiny, tmp
     assert state["global_step"] == 2
     [best] = runs.rglob("best-*.ckpt")
     assert best.is_file()  # chosen by val/recall@5, as NetVLAD's
+
+
+def test_a_loss_on_the_other_recipe_is_a_one_line_error(synthtown_tiny, tmp_path, capsys):
+    from conftest import one_line_error
+
+    argv = [
+        "fit", "--config", str(CONFIGS / "synthtown_rgb_gem.yaml"), "--data.train_on=tuples",
+        f"--data.root={synthtown_tiny}", "--data.generate=null", "--data.resplit=true",
+        "--data.split_gap_m=10", f"--trainer.default_root_dir={tmp_path}",
+        f"--trainer.logger.init_args.save_dir={tmp_path}",
+    ]  # fmt: skip
+    one_line_error(capsys, argv, "model.init_args.loss multi_similarity trains on", "tuples")

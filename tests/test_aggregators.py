@@ -158,3 +158,19 @@ def test_bad_aggregator_arguments_are_one_line_errors():
         build_aggregator("boq", 8, {"proj_channels": 64, "heads": 3})
     with pytest.raises(SemlocInputError, match="gem dim 8 does not match the backbone's 256"):
         PlaceRecognitionNet(build_backbone("alexnet", None), GeM(8))
+
+
+def test_the_module_checks_its_aggregator_and_loss_fields():
+    from semloc.tasks.place_recognition import PlaceRecognitionModule
+
+    with pytest.raises(SemlocInputError, match="model.init_args.aggregator: expected one of"):
+        PlaceRecognitionModule(backbone="alexnet", pretrained=None, aggregator="salad")
+    with pytest.raises(SemlocInputError, match=r"model.init_args.aggregator_args.out_rows: exp"):
+        PlaceRecognitionModule(
+            backbone="alexnet", pretrained=None, aggregator="mixvpr",
+            aggregator_args={"out_rows": 0},
+        )  # fmt: skip
+    with pytest.raises(SemlocInputError, match=r"model.init_args.ms_base: expected a number in"):
+        PlaceRecognitionModule(backbone="alexnet", pretrained=None, ms_base=2.0)
+    with pytest.raises(SemlocInputError, match="model.init_args.loss: expected one of"):
+        PlaceRecognitionModule(backbone="alexnet", pretrained=None, loss="contrastive")

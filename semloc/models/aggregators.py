@@ -33,7 +33,6 @@ from torch import nn
 
 from semloc.errors import (
     BOOLEAN,
-    FINITE_POSITIVE,
     Check,
     SemlocInputError,
     check_fields,
@@ -68,7 +67,7 @@ AGGREGATORS: dict[str, AggregatorSpec] = {
         NetVLAD, {"num_clusters": integer(1, MAX_CLUSTERS), "normalize_input": BOOLEAN}
     ),
     "gem": AggregatorSpec(
-        GeM, {"p": FINITE_POSITIVE, "output_dim": optional(integer(1, MAX_WIDTH))}
+        GeM, {"p": number(1, 100), "output_dim": optional(integer(1, MAX_WIDTH))}
     ),
     "mixvpr": AggregatorSpec(
         MixVPR,

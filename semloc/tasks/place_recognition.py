@@ -30,17 +30,7 @@ import torch
 
 from semloc.data.datamodule import GeoDataModule, attached_datamodule
 from semloc.data.table import GeoImageTable
-from semloc.errors import (
-    FINITE_NON_NEGATIVE,
-    FINITE_POSITIVE,
-    Check,
-    SemlocInputError,
-    check_fields,
-    integer,
-    number,
-    one_of,
-    optional,
-)
+from semloc.errors import Check, SemlocInputError, check_fields, integer, one_of, optional
 from semloc.io import write_with_atomic
 from semloc.models import (
     AGGREGATOR_NAMES,
@@ -53,7 +43,12 @@ from semloc.models import (
 from semloc.models.aggregators import check_aggregator_arguments
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.models.published import PUBLISHED, check_published, read_published
-from semloc.tasks.retrieval_task import OPTIMISER_RANGES, TRIPLET_RANGES, RetrievalTask
+from semloc.tasks.retrieval_task import (
+    MULTI_SIMILARITY_RANGES,
+    OPTIMISER_RANGES,
+    TRIPLET_RANGES,
+    RetrievalTask,
+)
 from semloc.training.distributed import gather_objects, gather_rows, rank_rows, sum_over_ranks
 from semloc.training.losses import multi_similarity_loss, triplet_ranking_loss
 from semloc.training.mining import (
@@ -74,10 +69,7 @@ PLACE_RECOGNITION_RANGES: dict[str, Check] = {
     **TRIPLET_RANGES,
     "aggregator": one_of(*AGGREGATOR_NAMES),
     "loss": one_of(*LOSS_DATA),
-    "ms_alpha": FINITE_POSITIVE,
-    "ms_beta": FINITE_POSITIVE,
-    "ms_base": number(-1, 1),
-    "ms_epsilon": FINITE_NON_NEGATIVE,
+    **MULTI_SIMILARITY_RANGES,
     "num_clusters": integer(1, MAX_CLUSTERS),
     "cache_refresh": integer(1),
     "candidate_pool": optional(integer(1)),

@@ -36,6 +36,14 @@ TRIPLET_RANGES: dict[str, Check] = {
 }
 """The triplet ranking loss's hyper-parameters (the NetVLAD and fusion tasks)."""
 
+MULTI_SIMILARITY_RANGES: dict[str, Check] = {
+    "ms_alpha": FINITE_POSITIVE,
+    "ms_beta": FINITE_POSITIVE,
+    "ms_base": number(-1, 1),
+    "ms_epsilon": FINITE_NON_NEGATIVE,
+}
+"""The multi-similarity loss's and miner's hyper-parameters (similarities lie in [-1, 1])."""
+
 
 class RetrievalTask(L.LightningModule):
     """Base class: subclasses implement :meth:`embed`."""
