@@ -174,3 +174,27 @@ def test_the_module_checks_its_aggregator_and_loss_fields():
         PlaceRecognitionModule(backbone="alexnet", pretrained=None, ms_base=2.0)
     with pytest.raises(SemlocInputError, match="model.init_args.loss: expected one of"):
         PlaceRecognitionModule(backbone="alexnet", pretrained=None, loss="contrastive")
+
+
+@pytest.mark.parametrize(
+    ("aggregator", "arguments"),
+    [
+        ("gem", {"output_dim": 16}),
+        ("mixvpr", {"grid": [2, 3], "out_channels": 8, "out_rows": 2, "mix_depth": 2}),
+        ("boq", {"proj_channels": 64, "num_queries": 4, "num_layers": 2, "row_dim": 2}),
+    ],
+)
+def test_a_zoo_bundle_holds_any_aggregator(aggregator, arguments, tmp_path):
+    from semloc.models.inference import inference_mode
+    from semloc.zoo.export import export_network
+    from semloc.zoo.model import load_model_bundle
+
+    net = build_place_recognition_net(
+        "mobilenet_v2_stage5", aggregator=aggregator, aggregator_args=arguments
+    )
+    export_network(net, tmp_path / "bundle", image_size=(48, 64))
+    model = load_model_bundle(tmp_path / "bundle")
+    assert model.net.aggregator_name == aggregator and model.descriptor_dim == net.descriptor_dim
+    batch = torch.rand(3, 3, 48, 64)
+    with inference_mode(net) as run:
+        torch.testing.assert_close(model.describe(batch), run(batch))

@@ -18,7 +18,7 @@ The ``num_layers x num_queries`` outputs are stacked and a linear map over them
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import torch
 import torch.nn.functional as F
@@ -80,6 +80,18 @@ class BoQ(nn.Module):
             QueryBlock(proj_channels, num_queries, heads) for _ in range(num_layers)
         )
         self.row_projection = nn.Linear(num_layers * num_queries, row_dim)
+
+    @property
+    def arguments(self) -> dict[str, int]:
+        """What rebuilds this layer (besides ``dim``): a bundle's record."""
+        blocks = cast(list[QueryBlock], list(self.blocks))
+        return {
+            "proj_channels": self.input_projection.out_channels,
+            "num_queries": blocks[0].queries.shape[1],
+            "num_layers": len(blocks),
+            "row_dim": self.row_projection.out_features,
+            "heads": blocks[0].cross_attention.num_heads,
+        }
 
     @property
     def output_dim(self) -> int:

@@ -43,6 +43,11 @@ class GeM(nn.Module):
         self.projection = nn.Linear(dim, output_dim) if output_dim is not None else None
 
     @property
+    def arguments(self) -> dict[str, int | None]:
+        """What rebuilds this layer (besides ``dim``; ``p`` is a weight): a bundle's record."""
+        return {"output_dim": self.projection.out_features if self.projection is not None else None}
+
+    @property
     def output_dim(self) -> int:
         return self.projection.out_features if self.projection is not None else self.dim
 

@@ -17,7 +17,7 @@ network runs at any input size; at the size it was built for the pooling is the 
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -61,11 +61,22 @@ class MixVPR(nn.Module):
         mlp_ratio: float = 1.0,
     ) -> None:
         super().__init__()
-        self.dim, self.grid = dim, (int(grid[0]), int(grid[1]))
+        self.dim, self.grid, self.mlp_ratio = dim, (int(grid[0]), int(grid[1])), float(mlp_ratio)
         positions = self.grid[0] * self.grid[1]
         self.mixer = nn.Sequential(*(FeatureMixer(positions, mlp_ratio) for _ in range(mix_depth)))
         self.channel_projection = nn.Linear(dim, out_channels)
         self.row_projection = nn.Linear(positions, out_rows, bias=False)
+
+    @property
+    def arguments(self) -> dict[str, Any]:
+        """What rebuilds this layer (besides ``dim``): a bundle's record."""
+        return {
+            "grid": list(self.grid),
+            "out_channels": self.channel_projection.out_features,
+            "out_rows": self.row_projection.out_features,
+            "mix_depth": len(self.mixer),
+            "mlp_ratio": self.mlp_ratio,
+        }
 
     @property
     def output_dim(self) -> int:

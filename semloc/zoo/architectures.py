@@ -41,11 +41,19 @@ class Architecture:
 
 
 def _place_recognition_arguments(net: PlaceRecognitionNet) -> dict[str, Any]:
+    """NetVLAD's fields as every bundle has them; another aggregator by name and arguments."""
     projection = net.projection
+    pooling: dict[str, Any]
+    if net.aggregator_name == "netvlad":
+        pooling = {
+            "num_clusters": net.netvlad.num_clusters,
+            "normalize_input": net.netvlad.normalize_input,
+        }
+    else:
+        pooling = {"aggregator": net.aggregator_name, "aggregator_args": net.aggregator.arguments}
     return {
         "backbone": net.backbone.name,
-        "num_clusters": net.netvlad.num_clusters,
-        "normalize_input": net.netvlad.normalize_input,
+        **pooling,
         "pca_dim": None if projection is None else projection.d_out,
         "pca_whiten": True if projection is None else projection.whiten,
     }

@@ -40,6 +40,7 @@ from semloc.errors import (
     one_of,
     optional,
 )
+from semloc.models.aggregators import AGGREGATOR_NAMES
 from semloc.models.inference import batch_runner, inference_network
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.models.segmentation import OUTPUT_STRIDES
@@ -61,11 +62,16 @@ MAX_DIM = 1 << 20
 """Longest vector a network argument may size: fusion input and output, hidden layer, PCA."""
 
 _PAIR = list_of(integer(1, MAX_WIDTH), 2)
+MAPPING: Check = (lambda v: isinstance(v, dict), "a mapping")
 ARCHITECTURE_CHECKS: dict[str, dict[str, Check]] = {
     "PlaceRecognitionNet": {
         "backbone": TEXT,
-        "num_clusters": integer(1, MAX_CLUSTERS),
-        "normalize_input": BOOLEAN,
+        # NetVLAD's (every bundle before the other aggregators has them); the others name
+        # theirs, whose arguments the registry checks when the network is built
+        "num_clusters": optional(integer(1, MAX_CLUSTERS)),
+        "normalize_input": optional(BOOLEAN),
+        "aggregator": optional(one_of(*AGGREGATOR_NAMES)),
+        "aggregator_args": optional(MAPPING),
         "pca_dim": optional(integer(1, MAX_DIM)),
         "pca_whiten": BOOLEAN,
     },
