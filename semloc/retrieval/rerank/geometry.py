@@ -17,11 +17,15 @@ CONFIDENCE = 0.999
 MAX_ITERATIONS = 2000
 
 
-def count_inliers(points0: np.ndarray, points1: np.ndarray, geometry: str, threshold: float) -> int:
-    """Inliers of the MAGSAC ``geometry`` (``homography`` | ``fundamental``) fitted to the
-    ``(s, 2)`` matched positions, ``threshold`` in pixels; 0 when it cannot be fitted."""
+def inlier_mask(
+    points0: np.ndarray, points1: np.ndarray, geometry: str, threshold: float
+) -> np.ndarray:
+    """``(s,)`` bool: which of the ``(s, 2)`` matched positions are inliers of the MAGSAC
+    ``geometry`` (``homography`` | ``fundamental``), ``threshold`` in pixels; all False
+    when it cannot be fitted."""
+    none = np.zeros(len(points0), dtype=bool)
     if len(points0) < MIN_MATCHES[geometry]:
-        return 0
+        return none
     p0 = np.ascontiguousarray(points0, dtype=np.float64)
     p1 = np.ascontiguousarray(points1, dtype=np.float64)
     if geometry == "homography":
@@ -33,5 +37,10 @@ def count_inliers(points0: np.ndarray, points1: np.ndarray, geometry: str, thres
             p0, p1, cv2.USAC_MAGSAC, threshold, CONFIDENCE, MAX_ITERATIONS
         )
     if model is None or mask is None:
-        return 0
-    return int(np.count_nonzero(mask))
+        return none
+    return np.asarray(mask, dtype=bool).reshape(-1)
+
+
+def count_inliers(points0: np.ndarray, points1: np.ndarray, geometry: str, threshold: float) -> int:
+    """The number of :func:`inlier_mask`'s inliers."""
+    return int(np.count_nonzero(inlier_mask(points0, points1, geometry, threshold)))

@@ -20,7 +20,7 @@ from semloc.data.feature_store import FeatureStore
 from semloc.errors import SemlocInputError
 from semloc.retrieval.keypoints import Method
 from semloc.retrieval.rerank.extractors import Extractor, LocalFeatures, OpenCVExtractor
-from semloc.retrieval.rerank.geometry import count_inliers
+from semloc.retrieval.rerank.geometry import inlier_mask
 from semloc.retrieval.rerank.map_features import open_map_features
 from semloc.retrieval.rerank.matching import MutualMatcher
 from semloc.retrieval.rerank.options import RerankOptions
@@ -105,32 +105,43 @@ class Reranker:
     def _candidate(self, row: int) -> LocalFeatures:
         return self.extractor.from_stored(*self.store.features(row))
 
+    def verified_pairs(self, features: LocalFeatures, row: int) -> tuple[LocalFeatures, np.ndarray]:
+        """Map row ``row``'s features and the ``(s, 2)`` index pairs (query keypoint,
+        candidate keypoint) of its matches with the query's ``features`` that the
+        geometric model verifies (timed into :attr:`times`)."""
+        candidate = self._candidate(row)
+        start = time.perf_counter()
+        pairs = self.matcher(features, candidate)
+        matched = time.perf_counter()
+        mask = inlier_mask(
+            features.points[pairs[:, 0]],
+            candidate.points[pairs[:, 1]],
+            self.options.geometry,
+            self.options.threshold,
+        )
+        self.times.matching_s += matched - start
+        self.times.verification_s += time.perf_counter() - matched
+        self.times.pairs += 1
+        return candidate, pairs[mask]
+
+    def query_features(self, query: np.ndarray) -> LocalFeatures:
+        """The local features of an RGB ``query`` (timed into :attr:`times`)."""
+        start = time.perf_counter()
+        features = self.extractor(query)
+        self.times.extraction_s += time.perf_counter() - start
+        self.times.queries += 1
+        return features
+
     def query_inliers(
         self, query: np.ndarray, candidates: Sequence[int] | np.ndarray
     ) -> np.ndarray:
         """``(len(candidates),)`` inlier counts of an RGB ``query`` with map rows
         ``candidates`` (a negative row, faiss's "none", counts 0)."""
-        start = time.perf_counter()
-        features = self.extractor(query)
-        self.times.extraction_s += time.perf_counter() - start
-        self.times.queries += 1
+        features = self.query_features(query)
         counts = np.zeros(len(candidates), dtype=np.int64)
         for j, row in enumerate(candidates):
-            if row < 0:
-                continue
-            candidate = self._candidate(int(row))
-            start = time.perf_counter()
-            pairs = self.matcher(features, candidate)
-            matched = time.perf_counter()
-            counts[j] = count_inliers(
-                features.points[pairs[:, 0]],
-                candidate.points[pairs[:, 1]],
-                self.options.geometry,
-                self.options.threshold,
-            )
-            self.times.matching_s += matched - start
-            self.times.verification_s += time.perf_counter() - matched
-            self.times.pairs += 1
+            if row >= 0:
+                counts[j] = len(self.verified_pairs(features, int(row))[1])
         return counts
 
     def inliers(self, result: SearchResult, queries: Iterable[np.ndarray]) -> np.ndarray:
