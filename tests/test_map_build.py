@@ -32,6 +32,7 @@ from semloc.zoo.export import export_network
 from semloc.zoo.localizer import Localizer
 from semloc.zoo.mapbuild import BuiltMap, build_map
 from semloc.zoo.model import load
+from semloc.zoo.serve import localize_to_json
 
 BUNDLES = Path(__file__).resolve().parents[1] / "zoo" / "bundles"
 DEMO = BUNDLES / "localizer-synthtown-small" / "models"
@@ -122,6 +123,70 @@ def test_the_bundle_records_its_defaults_and_no_recall(cli_bundle):
     metrics = json.loads((cli_bundle / "metrics.json").read_text())
     assert metrics["queries"] == 0 and metrics["map_images"] == PHOTOS
     assert not any("recall" in key for key in metrics)
+
+
+# ----------------------------------------------------------------------- re-ranking
+@pytest.fixture(scope="module")
+def rerank_bundle(photos, tmp_path_factory) -> Path:
+    """A bundle whose map's SIFT features are stored: its localizer re-ranks by inliers."""
+    out = tmp_path_factory.mktemp("reranked") / "map"
+    argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(out), "--k", "3"]
+    assert main([*argv, "--rerank", "sift"]) == 0
+    return out
+
+
+def test_a_rerank_bundle_names_the_inliers_of_its_choice(rerank_bundle, photos, capsys):
+    spec = read_yaml(rerank_bundle / "localizer.yaml", "localizer")
+    assert spec["rerank"]["options"]["matcher"] == "sift" and spec["rerank"]["options"]["k"] == 3
+    query = photos / "IMG_0002.jpg"
+    assert main(["localize", "--bundle", str(rerank_bundle), "--json", "--k", "3", str(query)]) == 0
+    found = json.loads(capsys.readouterr().out)
+    assert found["reranked_by"] == "sift" and found["matches"][0]["path"] == "IMG_0002.jpg"
+    inliers = [m["inliers"] for m in found["matches"]]
+    # the map image itself (re-encoded JPEG of the same frame) has by far the most inliers
+    assert found["inliers"] == inliers[0] and inliers[0] >= 50 and inliers == sorted(inliers)[::-1]
+    assert inliers[0] > 3 * max(inliers[1:]), inliers
+    localizer = Localizer.load(rerank_bundle)
+    assert localize_to_json(localizer, query.read_bytes(), 3) == found  # what serve answers
+    result = localizer.localize(query, k=3)
+    assert result.verified is not None and result.verified.inliers == inliers[0]
+    assert result.verified.query_points.shape == result.verified.map_points.shape
+    assert set(result.candidates) == {
+        "ld_netvlad",
+        "sd_netvlad",
+        "hybrid_dl",
+        "hybrid_dl+rerank-sift",
+    }
+
+
+def _lime_pixels(bundle: Path, query: Path, figure: Path) -> int:
+    argv = ["localize", "--bundle", str(bundle), "--k", "3", "--viz", str(figure), str(query)]
+    assert main(argv) == 0
+    drawn = np.asarray(Image.open(figure).convert("RGB")).astype(int)
+    return int(((drawn[..., 1] > 200) & (drawn[..., 0] < 80) & (drawn[..., 2] < 80)).sum())
+
+
+def test_a_rerank_bundle_draws_its_verified_matches(rerank_bundle, cli_bundle, photos, tmp_path):
+    query = photos / "IMG_0001.jpg"
+    lines = _lime_pixels(rerank_bundle, query, tmp_path / "matches.png")
+    plain = _lime_pixels(cli_bundle, query, tmp_path / "plain.png")  # no local features
+    assert lines > 100 and plain < 10, (lines, plain)
+
+
+def test_a_changed_feature_store_or_bad_rerank_options_are_one_line(
+    rerank_bundle, photos, tmp_path, capsys
+):
+    broken = tmp_path / "broken"
+    shutil.copytree(rerank_bundle, broken)
+    store = broken / "map" / "local-features.npy"
+    data = bytearray(store.read_bytes())
+    data[-1] ^= 1
+    store.write_bytes(bytes(data))
+    query = str(photos / "IMG_0001.jpg")
+    one_line_error(capsys, ["localize", "--bundle", str(broken), query], "local-features")
+    argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(tmp_path / "m")]
+    one_line_error(capsys, [*argv, "--k", "3", "--rerank", "sift", "--rerank-k", "4"], "--rerank-k")
+    one_line_error(capsys, [*argv, "--rerank-k", "2"], "--rerank-k: give --rerank")
 
 
 # ------------------------------------------------------------------------- resuming

@@ -337,6 +337,25 @@ def test_adaptive_localizer_exports_its_weight_model_and_answers_like_a_fresh_fi
     assert result.matches[0].index == int(found["fused"].indices[0, 0])
 
 
+def test_a_localizer_exported_with_rerank_scores_and_localizes_reranked(synthtown_tiny, tmp_path):
+    from semloc.retrieval.rerank.options import RerankOptions
+
+    models = [
+        find_card(LOCALIZER).bundle_folder() / "models" / r for r in ("segmentation", "ld", "sd")
+    ]
+    options = RerankOptions(matcher="sift", k=5)
+    out = export_localizer(*models, synthtown_tiny, tmp_path / "loc", k=5, rerank=options)
+    metrics = json.loads((out / "metrics.json").read_text())
+    fused, reranked = metrics["fused"]["recall@N"], metrics["fused+rerank-sift"]["recall@N"]
+    # re-ranking reorders the top 5 only: what is in them (recall@5) cannot change
+    assert reranked["5"] == fused["5"] and 0 < fused["5"] <= 1, (fused, reranked)
+    localizer = Localizer.load(out)
+    result = localizer.localize(next((synthtown_tiny / "night" / "rgb").glob("*.png")), k=5)
+    assert result.verified is not None and result.verified.matcher == "sift"
+    counts = [m.inliers for m in result.matches]
+    assert counts == sorted(counts, reverse=True) and result.verified.inliers == counts[0]
+
+
 # ---------------------------------------------------------------------------- cards
 def test_zoo_list_json_lists_every_card(capsys):
     assert main(["zoo", "list", "--json"]) == 0

@@ -19,9 +19,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from semloc.data.images import load_rgb
 from semloc.data.table import GeoImageTable
-from semloc.errors import SemlocInputError
 from semloc.retrieval.rerank.map_features import build_map_features
-from semloc.retrieval.rerank.options import RerankOptions
+from semloc.retrieval.rerank.options import RerankOptions, cli_options
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
 from semloc.retrieval.rerank.rules import apply_rule
 from semloc.retrieval.search import SearchResult
@@ -29,15 +28,8 @@ from semloc.retrieval.search import SearchResult
 
 def rerank_options(matcher: str | None, k: int | None, width: int) -> RerankOptions | None:
     """The checked options of ``--rerank MATCHER --rerank-k K`` (None without
-    ``--rerank``); ``k`` may not exceed the ranked lists' ``width``."""
-    if matcher is None:
-        if k is not None:
-            raise SemlocInputError("--rerank-k: give --rerank MATCHER too")
-        return None
-    options = RerankOptions(matcher=matcher, k=10 if k is None else k).check()
-    if options.k > width:
-        raise SemlocInputError(f"--rerank-k: at most the {width} candidates ranked, got {k}")
-    return options
+    ``--rerank``); ``k`` (10 by default) may not exceed the ranked lists' ``width``."""
+    return cli_options(matcher, k, width, 10, "the candidates ranked")
 
 
 def reranked_name(method: str, options: RerankOptions) -> str:

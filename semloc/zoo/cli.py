@@ -37,14 +37,38 @@ def _cmd_export(args: argparse.Namespace) -> None:
             rule=args.fusion_rule,
             k=args.k,
             name=args.name,
+            rerank=_rerank(args),
         )
     else:
         from semloc.zoo.export import export_checkpoint
+
+        if args.rerank is not None:
+            raise SemlocInputError("export --rerank: only with --localizer (a map to re-rank)")
 
         out = export_checkpoint(
             args.ckpt, args.out, name=args.name, dtype=args.dtype, onnx=args.onnx
         )
     _print_bundle(out)
+
+
+def _rerank(args: argparse.Namespace):
+    """The checked ``--rerank MATCHER [--rerank-k K]`` of a bundle of ``--k`` long lists."""
+    from semloc.retrieval.rerank.options import cli_options
+
+    return cli_options(args.rerank, args.rerank_k, args.k, args.k, "--k, the list length")
+
+
+def _add_rerank_options(p: argparse.ArgumentParser) -> None:
+    """``--rerank MATCHER [--rerank-k K]`` of the commands that write a localizer bundle."""
+    p.add_argument(
+        "--rerank",
+        choices=["sift", "orb", "lightglue"],
+        default=None,
+        help="store the map's local features: the localizer re-ranks its list by inliers",
+    )
+    p.add_argument(
+        "--rerank-k", type="positive_int", default=None, metavar="K", help="re-ranked (--k)"
+    )
 
 
 def _print_bundle(out: Path) -> None:
@@ -68,6 +92,7 @@ def _cmd_map_build(args: argparse.Namespace) -> None:
         k=args.k,
         fit_centroids=args.fit_centroids,
         name=args.name,
+        rerank=_rerank(args),
     )
     for line in built.summary():
         print(line)
@@ -79,10 +104,12 @@ def _print_table(name: str, result) -> None:
     from rich.table import Table
 
     view = Table(title=f"{name}: {result.lat:.7f}, {result.lon:.7f}")
-    for col in ("rank", "path", "lat", "lon", "distance"):
+    reranked = result.verified is not None
+    for col in ("rank", "path", "lat", "lon", "distance", *(["inliers"] if reranked else [])):
         view.add_column(col)
     for rank, m in enumerate(result.matches, 1):
-        view.add_row(str(rank), m.path, f"{m.lat:.7f}", f"{m.lon:.7f}", f"{m.distance:.4f}")
+        cells = [str(rank), m.path, f"{m.lat:.7f}", f"{m.lon:.7f}", f"{m.distance:.4f}"]
+        view.add_row(*cells, *([str(m.inliers)] if m.inliers is not None else []))
     Console().print(view)
 
 
@@ -177,6 +204,7 @@ def _add_map_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
         help="refit the NetVLAD centroids on the map (K lowered to what it supports)",
     )
     p.add_argument("--name", default=None, help="bundle name (default: the folder name)")
+    _add_rerank_options(p)
     p.set_defaults(func=_cmd_map_build)
 
 
@@ -208,6 +236,7 @@ def add_zoo_commands(sub, parser_class: type[argparse.ArgumentParser]) -> None:
         help="decision-level rule: Eq. 3.6 with one W, or a W per query (fitted on val)",
     )
     p.add_argument("--k", type="positive_int", default=10, help="length of the fused top-K lists")
+    _add_rerank_options(p)
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("localize", help="where were these images taken? (a localizer bundle)")

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Any
 
@@ -67,6 +67,7 @@ from semloc.zoo.cards import resolve_bundle
 from semloc.zoo.map_rows import MapRows
 from semloc.zoo.model import SegmentationModel, ZooModel, load_model_bundle
 from semloc.zoo.preprocess import ImageInput, image_arrays, image_chunks
+from semloc.zoo.reranking import BundleReranker, Verified, read_options
 from semloc.zoo.semantic import BATCH_SIZE, describe_semantic_batch
 
 if TYPE_CHECKING:  # at run time only where a whole table is used: pandas costs a cold start
@@ -78,7 +79,7 @@ LOCALIZER_FILE, REFERENCE_FILE, METRICS_FILE = (
     "fusion_reference.npz",
     "metrics.json",
 )
-SPEC_KEYS = ("format", "name", "models", "fusion", "map")
+SPEC_KEYS = ("format", "name", "models", "fusion", "map")  # and "rerank", when re-ranked
 METHODS = ("ld", "sd")
 THUMB_COLUMNS = 32
 
@@ -92,30 +93,39 @@ class Match:
     lat: float
     lon: float
     distance: float
+    inliers: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return {"path": self.path, "lat": self.lat, "lon": self.lon, "distance": self.distance}
+        """``{"path", "lat", "lon", "distance"}``, and ``"inliers"`` for a re-ranked match."""
+        out = {"path": self.path, "lat": self.lat, "lon": self.lon, "distance": self.distance}
+        return out if self.inliers is None else out | {"inliers": self.inliers}
 
 
 @dataclass(frozen=True)
 class Localization:
-    """Where one query was taken: the best fused match's position, the top matches, and
-    each method's own candidates (the top-``K`` lists by their names in
+    """Where one query was taken: the best match's position, the top matches, and each
+    method's own candidates (the top-``K`` lists by their names in
     :mod:`semloc.retrieval.method_registry`: ``ld_netvlad``, ``sd_netvlad`` and ``hybrid_dl`` or
-    ``hybrid_fl``)."""
+    ``hybrid_fl``). In a bundle with local features the matches are the fused list
+    re-ranked by inliers (each match's ``inliers``; ``verified``: the chosen image's
+    verified matches), which ``candidates`` holds as ``<fused>+rerank-<matcher>``."""
 
     lat: float
     lon: float
     matches: list[Match]
     candidates: dict[str, list[Match]] = field(default_factory=dict)
+    verified: Verified | None = None
 
     def as_dict(self, candidates: bool = False) -> dict[str, Any]:
-        """``{"lat", "lon", "matches": [{"path", "lat", "lon", "distance"}, ...]}``."""
+        """``{"lat", "lon", "matches": [{"path", "lat", "lon", "distance"}, ...]}``; re-ranked,
+        also ``"inliers"`` (of the chosen image), ``"reranked_by"`` and each match's inliers."""
         out: dict[str, Any] = {
             "lat": self.lat,
             "lon": self.lon,
             "matches": [m.as_dict() for m in self.matches],
         }
+        if self.verified is not None:
+            out |= {"inliers": self.verified.inliers, "reranked_by": self.verified.matcher}
         if candidates:
             out["candidates"] = {
                 method: [m.as_dict() for m in found] for method, found in self.candidates.items()
@@ -209,10 +219,11 @@ class Localizer:
         indexes: dict[str, DescriptorIndex],
         map_rows: MapRows,
         reference: dict[str, SearchResult] | None,
+        reranker: BundleReranker | None = None,
     ) -> None:
         self.folder, self.spec = folder, spec
         self.models, self.indexes, self.map_rows = models, indexes, map_rows
-        self.reference = reference
+        self.reference, self.reranker = reference, reranker
         self.k = int(spec["fusion"]["k"])
         self.adaptive = adaptive_rule(spec["fusion"], str(folder / LOCALIZER_FILE))
         self._thumbnails: np.ndarray | None = None
@@ -255,7 +266,12 @@ class Localizer:
         reference = None
         if spec["fusion"]["method"] == "decision":
             reference = read_reference(_inside(folder, spec["fusion"]["reference"], where))
-        return cls(folder, spec, models, indexes, rows, reference)
+        reranker = None
+        if "rerank" in spec:
+            options = read_options(spec["rerank"], str(where), int(spec["fusion"]["k"]))
+            store = _inside(folder, spec["rerank"].get("store"), where)
+            reranker = BundleReranker.load(store, options, rows.paths)
+        return cls(folder, spec, models, indexes, rows, reference, reranker)
 
     @property
     def table(self) -> GeoImageTable:
@@ -311,22 +327,36 @@ class Localizer:
     def localize_many(
         self, images: ImageInput | Iterable[ImageInput], k: int = 5, batch_size: int = BATCH_SIZE
     ) -> list[Localization]:
-        """One :class:`Localization` per image, with its top ``k`` (<= ``K``) fused matches.
+        """One :class:`Localization` per image, with its top ``k`` (<= ``K``) matches.
 
-        The images are read and described ``batch_size`` at a time, so that localizing
-        many of them holds one batch of images in memory, not all of them.
+        The images are read, described (and re-ranked) ``batch_size`` at a time, so that
+        localizing many of them holds one batch of images in memory, not all of them.
         """
         if not 1 <= k <= self.k:
             raise SemlocInputError(f"k={k} must be between 1 and the bundle's list length {self.k}")
-        found = self.search(self.describe(images, batch_size))
-        names = LOCALIZER_LISTS | {"fused": self.fused_name}
         out = []
-        for row in range(len(found["fused"].indices)):
+        for batch in image_chunks(images, batch_size):
+            photos = _photos(batch)
+            out += self._localize_batch(photos, self.search(self.describe(photos, batch_size)), k)
+        return out
+
+    def _localize_batch(
+        self, photos: list[np.ndarray], found: dict[str, SearchResult], k: int
+    ) -> list[Localization]:
+        names = LOCALIZER_LISTS | {"fused": self.fused_name}
+        reranked = None
+        if self.reranker is not None:
+            reranked = self.reranker.rerank(found["fused"], photos)
+        out = []
+        for row in range(len(photos)):
             candidates = {names[key]: self._matches(r, row, self.k) for key, r in found.items()}
-            best = candidates[self.fused_name][0]
-            out.append(
-                Localization(best.lat, best.lon, candidates[self.fused_name][:k], candidates)
-            )
+            best, verified = candidates[self.fused_name], None
+            if reranked is not None:
+                result, inliers, verified_rows = reranked
+                best = _reordered(best, result.indices[row], inliers[row])
+                candidates[f"{self.fused_name}+rerank-{verified_rows[row].matcher}"] = best
+                verified = verified_rows[row]
+            out.append(Localization(best[0].lat, best[0].lon, best[:k], candidates, verified))
         return out
 
     @property
@@ -373,3 +403,20 @@ def read_reference(path: Path) -> dict[str, SearchResult]:
             }
     except (OSError, ValueError, KeyError) as exc:
         raise SemlocInputError(f"{path}: unreadable fusion reference ({exc})") from None
+
+
+def _photos(batch: ImageInput) -> list[np.ndarray]:
+    """A batch of images as ``(H, W, 3)`` uint8 RGB arrays (a float ``(B, 3, H, W)``
+    tensor in ``[0, 1]`` is scaled to bytes)."""
+    if isinstance(batch, Tensor):
+        scaled = (batch.detach().cpu().float().clamp(0, 1) * 255).round().byte()
+        return list(scaled.permute(0, 2, 3, 1).numpy())
+    return image_arrays(batch, "rgb")
+
+
+def _reordered(matches: list[Match], order: np.ndarray, inliers: np.ndarray) -> list[Match]:
+    """``matches`` (one fused list, keeping their fused distances) in the re-ranked row
+    order ``order``, the first ``len(inliers)`` with their inlier counts."""
+    by_row = {m.index: m for m in matches}
+    head = [replace(by_row[int(j)], inliers=int(n)) for j, n in zip(order, inliers, strict=False)]
+    return head + [by_row[int(j)] for j in order[len(inliers) : len(matches)]]

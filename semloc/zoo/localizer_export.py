@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from PIL import Image
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from semloc import __version__
-from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter
+from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter, store_files
 from semloc.data.images import load_rgb
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic, write_with_atomic
@@ -26,6 +28,7 @@ from semloc.retrieval.index import DescriptorIndex, build_index
 from semloc.retrieval.list_fusion.adaptive import fit_adaptive
 from semloc.retrieval.list_fusion.rules import select_w
 from semloc.retrieval.metrics import DEFAULT_RADIUS_M, evaluate
+from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.search import SearchResult
 from semloc.zoo.bundle import bundle_files, write_yaml, writing_bundle
 from semloc.zoo.localizer import (
@@ -42,6 +45,13 @@ from semloc.zoo.localizer import (
 )
 from semloc.zoo.map_rows import MapRows
 from semloc.zoo.model import SegmentationModel, ZooModel, load
+from semloc.zoo.reranking import (
+    STORE,
+    BundleReranker,
+    map_features,
+    read_options,
+    rerank_section,
+)
 
 if TYPE_CHECKING:
     from semloc.data.table import GeoImageTable
@@ -116,7 +126,8 @@ def write_prior_map(
 ) -> dict[str, Any]:
     """The prior map part of a bundle being written in ``tmp``: the model bundles copied to
     ``models/<role>/``, the map's descriptor stores, flat indexes, manifest and thumbnails;
-    returns the ``map`` section of ``localizer.yaml``."""
+    returns the ``map`` section of ``localizer.yaml``. (The map's local features, for
+    re-ranking, are :func:`write_map_features`.)"""
     for role, model in models.items():
         _copy_bundle(model.path, tmp / "models" / role)
     indexes = _write_map(tmp, models, database, descriptors)
@@ -129,6 +140,33 @@ def write_prior_map(
         "indexes": indexes,
         "thumbnails": {"file": "map/thumbnails.jpg", "size": thumb_size},
     }
+
+
+def table_images(table: GeoImageTable) -> Iterator[np.ndarray]:
+    """The table's images in row order, read one at a time, with a progress bar on stderr."""
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
+        task = progress.add_task("local features", total=len(table))
+        for path in table.paths():
+            yield load_rgb(table.resolve(path))
+            progress.advance(task)
+
+
+def write_map_features(
+    tmp: Path, database: GeoImageTable, options: RerankOptions, built: Path | None = None
+) -> dict[str, Any]:
+    """The map's local features (:data:`semloc.zoo.reranking.STORE`) in the bundle being
+    written in ``tmp``: copied from ``built`` (a store already made of these images by
+    these options, e.g. in ``map build``'s work folder), or extracted from the images;
+    returns the ``rerank`` section of ``localizer.yaml``."""
+    target = tmp / STORE
+    if built is None:
+        map_features(target, options, database.paths(), table_images(database))
+    else:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        for source, copy in zip(store_files(built), store_files(target), strict=True):
+            shutil.copy2(source, copy)
+    return rerank_section(options)
 
 
 def localizer_spec(
@@ -175,16 +213,26 @@ def bundle_localizer(
     """A :class:`Localizer` over the bundle being written in ``tmp`` (its indexes loaded
     back), without a reference population yet."""
     indexes = {m: DescriptorIndex.load(tmp / rel) for m, rel in spec["map"]["indexes"].items()}
-    return Localizer(tmp, spec, models, indexes, MapRows.of(database), None)
+    reranker = None
+    if "rerank" in spec:
+        options = read_options(spec["rerank"], str(tmp / LOCALIZER_FILE), spec["fusion"]["k"])
+        reranker = BundleReranker.load(tmp / STORE, options, database.paths())
+    return Localizer(tmp, spec, models, indexes, MapRows.of(database), None, reranker)
 
 
 def _test_metrics(
     localizer: Localizer, queries: GeoImageTable, descriptors: dict[str, np.ndarray]
 ) -> dict[str, Any]:
-    """Recall@1/5/10 and top-1 recall@25 m of every method, overall and per condition."""
+    """Recall@1/5/10 and top-1 recall@25 m of every method, overall and per condition (and
+    of the fused list re-ranked, in a bundle with local features)."""
     metrics = {}
     ns = [n for n in (1, 5, 10) if n <= localizer.k]
-    for name, result in localizer.search(descriptors).items():
+    found = localizer.search(descriptors)
+    if localizer.reranker is not None:
+        images = table_images(queries)  # the test queries' photographs, one at a time
+        reranked, _, _ = localizer.reranker.rerank(found["fused"], images)
+        found[f"fused+rerank-{localizer.reranker.options.matcher}"] = reranked
+    for name, result in found.items():
         scores = evaluate(result.indices, queries, localizer.table, ns=ns, ds=(DEFAULT_RADIUS_M,))
         metrics[name] = {
             "recall@N": scores["recall@N"],
@@ -208,6 +256,7 @@ def export_localizer(
     k: int = 10,
     name: str | None = None,
     thumbnail_height: int = 48,
+    rerank: RerankOptions | None = None,
 ) -> Path:
     """Bundle a localizer: three model bundles (paths or card names) + the prior map of ``data``.
 
@@ -220,7 +269,8 @@ def export_localizer(
     (:func:`semloc.retrieval.list_fusion.adaptive.fit_adaptive`) on the same validation
     lists instead.
     ``fusion_model`` (a fusion-network bundle on ``[SD || LD]``) switches to
-    feature-level fusion.
+    feature-level fusion. ``rerank`` stores the map's local features, so that the
+    localizer re-ranks its fused list by inliers (:mod:`semloc.zoo.reranking`).
     """
     if rule not in ("eq3.6", "adaptive"):
         raise SemlocInputError(f"fusion rule must be eq3.6 or adaptive, got {rule!r}")
@@ -243,6 +293,8 @@ def export_localizer(
         source = {"data": str(data), "split": "as the LD model's training"}
         fusion = {"method": "feature", "k": k}
         spec = localizer_spec(name or out.name, models, fusion, map_section, source)
+        if rerank is not None:
+            spec["rerank"] = write_map_features(tmp, database, rerank)
         localizer = bundle_localizer(tmp, spec, models, database)
         if fusion_model is None:
             val_found = localizer.search(_describe_table(models, val))

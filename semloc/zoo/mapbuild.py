@@ -76,6 +76,7 @@ from semloc.models.netvlad import (
     sample_local_features,
 )
 from semloc.retrieval.index import DescriptorIndex
+from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.search import SearchResult
 from semloc.signals import Interrupted, handling_stop_signals
 from semloc.zoo.bundle import SUMS_FILE, check_bundle_target, plain, write_yaml, writing_bundle
@@ -87,10 +88,13 @@ from semloc.zoo.localizer_export import (
     localizer_spec,
     map_store_meta,
     save_reference,
+    table_images,
+    write_map_features,
     write_prior_map,
 )
 from semloc.zoo.model import SegmentationModel, ZooModel, load, load_model_bundle
 from semloc.zoo.preprocess import image_arrays, image_chunks
+from semloc.zoo.reranking import map_features
 from semloc.zoo.semantic import BATCH_SIZE, colour_coded_masks
 
 DEFAULT_W = 0.1
@@ -518,14 +522,18 @@ def _write_bundle(
     thumbnail_height: int,
     metrics: dict[str, Any],
     laps: _Laps,
+    features: tuple[RerankOptions, Path] | None,
 ) -> None:
-    """Write the localizer bundle (atomically): the prior map of the described stores, the
+    """Write the localizer bundle (atomically): the prior map of the described stores (and
+    ``features``: the options and work store of the map's local features), the
     self-excluded reference population, ``metrics.json`` and ``localizer.yaml``."""
     table, models, plans = checked.table, checked.models, checked.plans
     with writing_bundle(out) as tmp:
         vectors: dict[str, np.ndarray] = {m: stores[m].vectors for m in METHODS}
         map_section = write_prior_map(tmp, models, table, vectors, thumbnail_height)
         spec = localizer_spec(name, models, fusion, map_section, source)
+        if features is not None:
+            spec["rerank"] = write_map_features(tmp, table, *features)
         if plans:
             spec["centroids"] = {role: plan.record() for role, plan in plans.items()}
         indexes = bundle_localizer(tmp, spec, models, table).indexes
@@ -552,6 +560,7 @@ def build_map(
     thumbnail_height: int = 48,
     progress: bool = True,
     on_chunk: ChunkHook | None = None,
+    rerank: RerankOptions | None = None,
 ) -> BuiltMap:
     """Build a localizer bundle at ``out`` from the geo-tagged images of the photo folder
     ``images`` or the database rows of ``data`` (see the module docstring), resumably.
@@ -560,7 +569,9 @@ def build_map(
     (default :data:`DEFAULT_W`); ``k``: fused list length (below the map size);
     ``fit_centroids``: refit both NetVLADs' centroids on the map. ``batch_size``: images
     described (and stored) per chunk; ``progress``: a progress bar on stderr; ``on_chunk``:
-    called after each stored chunk. Everything is checked before the first image is
+    called after each stored chunk; ``rerank``: also extract the map's local features
+    (into the work folder, reused by a resumed build), so that the localizer re-ranks
+    (:mod:`semloc.zoo.reranking`). Everything is checked before the first image is
     described; the work folder ``<out>.partial`` is removed once the bundle is in place.
     """
     laps = _Laps()
@@ -583,6 +594,12 @@ def build_map(
             models, table, work, checked.identity, batch_size, progress, on_chunk
         )
         laps("describe")
+        features = None
+        if rerank is not None:
+            store = work / "local-features"
+            map_features(store, rerank, table.paths(), table_images(table))
+            features = (rerank, store)
+            laps("local_features")
         fusion = decision_fusion(
             DEFAULT_W if w is None else w,
             k,
@@ -598,7 +615,16 @@ def build_map(
         }
         source = {"images": str(images)} if images is not None else {"data": str(data)}
         _write_bundle(
-            out, checked, stores, fusion, name or out.name, source, thumbnail_height, metrics, laps
+            out,
+            checked,
+            stores,
+            fusion,
+            name or out.name,
+            source,
+            thumbnail_height,
+            metrics,
+            laps,
+            features,
         )
     shutil.rmtree(work, ignore_errors=True)
     return BuiltMap(out, len(table), fusion["w"], fusion["w_source"], k, checked.plans)

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from semloc.errors import IMAGE_SIZE, check_fields, integer, number, one_of, optional
+from semloc.errors import (
+    IMAGE_SIZE,
+    SemlocInputError,
+    check_fields,
+    integer,
+    number,
+    one_of,
+    optional,
+)
 
 MATCHERS = ("sift", "orb", "lightglue")
 LIGHTGLUE_FEATURES = ("aliked", "disk")
@@ -59,3 +67,19 @@ class RerankOptions:
         }
         check_fields(asdict(self), checks, prefix="rerank.")
         return self
+
+
+def cli_options(
+    matcher: str | None, k: int | None, width: int, default_k: int, what: str
+) -> RerankOptions | None:
+    """The checked options of ``--rerank MATCHER [--rerank-k K]`` (None without
+    ``--rerank``): ``K`` is ``default_k`` unless given, and at most ``width``, the length
+    of the lists it re-ranks (``what`` names them in the error)."""
+    if matcher is None:
+        if k is not None:
+            raise SemlocInputError("--rerank-k: give --rerank MATCHER too")
+        return None
+    options = RerankOptions(matcher=matcher, k=default_k if k is None else k).check()
+    if options.k > width:
+        raise SemlocInputError(f"--rerank-k: at most {what} ({width}), got {options.k}")
+    return options
