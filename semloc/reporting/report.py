@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from semloc.errors import SemlocInputError
 from semloc.io import write_json_atomic, write_text_atomic, write_with_atomic
@@ -67,25 +68,33 @@ def plot_curves(curves: Curves, target: str | os.PathLike, xlabel: str, ylabel: 
     """Write a PNG with one subplot per panel and one line per method.
 
     ``curves`` is ``{panel: {method: {x: y}}}``; x may be a number or its string form (JSON).
+    The panels share their axes and one legend above them (the methods are the same in
+    every panel; a legend per panel was also most of the drawing time).
     """
     if not curves:
         raise SemlocInputError(f"{target}: nothing to plot (no curves)")
     n = len(curves)
     cols = min(n, 3)
     rows = -(-n // cols)
-    fig = Figure(figsize=(4.2 * cols, 3.4 * rows), layout="constrained")
+    fig = Figure(figsize=(4.2 * cols, 3.4 * rows + 0.6), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True).ravel()
+    labels: dict[str, Line2D] = {}
     for ax, (panel, methods) in zip(axes, curves.items(), strict=False):
         for i, (method, points) in enumerate(methods.items()):
             curve = _curve(points)
             xs = sorted(curve)
-            ax.plot(xs, [curve[x] for x in xs], marker=_MARKERS[i % len(_MARKERS)], label=method)
-        ax.set(title=panel, xlabel=xlabel, ylabel=ylabel, ylim=(0.0, 1.02))
+            (line,) = ax.plot(xs, [curve[x] for x in xs], marker=_MARKERS[i % len(_MARKERS)])
+            labels.setdefault(method, line)
+        ax.set(title=panel, ylim=(0.0, 1.02))
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize="small")
+        ax.xaxis.set_tick_params(labelbottom=True)  # sharex hides them off the last row
     for ax in axes[n:]:
         ax.set_visible(False)
+    fig.supxlabel(xlabel)
+    fig.supylabel(ylabel)
+    columns = min(len(labels), 4)
+    fig.legend(list(labels.values()), list(labels), loc="outside upper center", ncols=columns)
     write_with_atomic(target, lambda path: fig.savefig(path, dpi=100))
 
 
