@@ -1,7 +1,8 @@
 """Fits on two processes: Lightning DDP with gloo on the CPU (``pytest -k ddp``).
 
-The fits run ``semloc fit`` in a subprocess, as a user would: Lightning's DDP launcher
-starts the second rank by running the same command line again. What is checked:
+The DDP fits run ``semloc fit`` in a subprocess, as a user would: Lightning's DDP
+launcher starts the second rank by running the same command line again (the one-process
+fits and validations they are compared with run in this process). What is checked:
 
 - :mod:`semloc.training.distributed` on a real two-process gloo group: the gathered
   validation tables hold each row once, in table order, whatever the shards;
@@ -30,6 +31,7 @@ import yaml
 from tiny_fits import tiny_netvlad_arguments
 from torch.utils.data import DistributedSampler
 
+from semloc.cli import main
 from semloc.data.datamodule import GeoDataModule
 from semloc.reporting.tensorboard import logged_scalars
 from semloc.training import distributed
@@ -60,7 +62,13 @@ repeated database row would not change recall at all)."""
 
 
 def _semloc(*args: str) -> None:
-    """Run ``semloc *args`` in a subprocess (one thread per process: 2 shared cores)."""
+    """Run ``semloc *args``: a DDP command in a subprocess (Lightning's launcher starts the
+    second rank by running the same command line again; one thread per process: 2 shared
+    cores), a one-process command here (the same code, without a second interpreter's
+    start-up)."""
+    if not set(DDP) <= set(args):
+        assert main(list(args)) == 0
+        return
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "MPLBACKEND": "Agg"}
     proc = subprocess.run(
         [sys.executable, "-m", "semloc", *args],
