@@ -150,6 +150,9 @@ def test_a_rerank_bundle_names_the_inliers_of_its_choice(rerank_bundle, photos, 
     assert localize_to_json(localizer, query.read_bytes(), 3) == found  # what serve answers
     result = localizer.localize(query, k=3)
     assert result.verified is not None and result.verified.inliers == inliers[0]
+    pixels = torch.from_numpy(np.asarray(Image.open(query).convert("RGB")).copy())
+    as_tensor = localizer.localize(pixels.permute(2, 0, 1)[None].float() / 255, k=3)
+    assert [m.inliers for m in as_tensor.matches] == inliers  # a float tensor, same bytes
     assert result.verified.query_points.shape == result.verified.map_points.shape
     assert set(result.candidates) == {
         "ld_netvlad",

@@ -336,17 +336,17 @@ class Localizer:
             raise SemlocInputError(f"k={k} must be between 1 and the bundle's list length {self.k}")
         out = []
         for batch in image_chunks(images, batch_size):
-            photos = _photos(batch)
+            photos = batch if isinstance(batch, Tensor) else image_arrays(batch, "rgb")
             out += self._localize_batch(photos, self.search(self.describe(photos, batch_size)), k)
         return out
 
     def _localize_batch(
-        self, photos: list[np.ndarray], found: dict[str, SearchResult], k: int
+        self, photos: Tensor | list[np.ndarray], found: dict[str, SearchResult], k: int
     ) -> list[Localization]:
         names = LOCALIZER_LISTS | {"fused": self.fused_name}
         reranked = None
         if self.reranker is not None:
-            reranked = self.reranker.rerank(found["fused"], photos)
+            reranked = self.reranker.rerank(found["fused"], _rgb_bytes(photos))
         out = []
         for row in range(len(photos)):
             candidates = {names[key]: self._matches(r, row, self.k) for key, r in found.items()}
@@ -405,13 +405,13 @@ def read_reference(path: Path) -> dict[str, SearchResult]:
         raise SemlocInputError(f"{path}: unreadable fusion reference ({exc})") from None
 
 
-def _photos(batch: ImageInput) -> list[np.ndarray]:
-    """A batch of images as ``(H, W, 3)`` uint8 RGB arrays (a float ``(B, 3, H, W)``
-    tensor in ``[0, 1]`` is scaled to bytes)."""
-    if isinstance(batch, Tensor):
-        scaled = (batch.detach().cpu().float().clamp(0, 1) * 255).round().byte()
+def _rgb_bytes(photos: Tensor | list[np.ndarray]) -> list[np.ndarray]:
+    """Photographs as ``(H, W, 3)`` uint8 arrays for local features (a float
+    ``(B, 3, H, W)`` tensor in ``[0, 1]`` is scaled to bytes)."""
+    if isinstance(photos, Tensor):
+        scaled = (photos.detach().cpu().float().clamp(0, 1) * 255).round().byte()
         return list(scaled.permute(0, 2, 3, 1).numpy())
-    return image_arrays(batch, "rgb")
+    return photos
 
 
 def _reordered(matches: list[Match], order: np.ndarray, inliers: np.ndarray) -> list[Match]:
