@@ -490,7 +490,7 @@ def test_localization_images_moved_to_the_source_horizon_feed_ld_and_sd(variants
     assert localization.name == "localization_adjusted"
     levels = json.loads((localization / "horizon.json").read_text())
     assert levels["target_horizon"] == pytest.approx(0.35, abs=0.05)  # the source city's
-    # the images' own level: measured on the teacher's masks (a 3-epoch teacher here)
+    # the images' own level: measured on the teacher's masks (a 1-epoch teacher here)
     predicted = GeoImageTable.load(out / "variant-0" / "pseudo_labels" / "predicted")
     assert levels["source_horizon"] == pytest.approx(table_horizon(predicted, max_images=200))
     table = GeoImageTable.load(localization)

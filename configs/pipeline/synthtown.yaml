@@ -50,8 +50,8 @@ evaluation:
 quick:                      # checks the wiring, not the numbers
   data: {synthtown: tiny}
   segmentation:
-    teacher: {overrides: {trainer: {max_epochs: 3}, data: {batch_size: 4}}}
-    retrain: {overrides: {trainer: {max_epochs: 6}, data: {batch_size: 4}}}
+    teacher: {overrides: {trainer: {max_epochs: 2}, data: {batch_size: 4}}}
+    retrain: {overrides: {trainer: {max_epochs: 3}, data: {batch_size: 4}}}
   netvlad:                  # tiny's training section is ~27 m long: negatives beyond 12 m
     ld: {overrides: {trainer: {max_epochs: 1, limit_train_batches: 8}, model: {init_args: {tns_m: 12.0}}}}
     sd: {overrides: {trainer: {max_epochs: 1, limit_train_batches: 8}, model: {init_args: {tns_m: 12.0}}}}
