@@ -23,11 +23,12 @@ from test_vpr_readers import _dms, gps_exif
 
 from semloc.cli import main
 from semloc.data.table import GeoImageTable
+from semloc.errors import SemlocInputError
 from semloc.geo import haversine
 from semloc.io import OUTPUT_MARKER
 from semloc.models.netvlad import build_place_recognition_net
 from semloc.signals import Interrupted
-from semloc.zoo.bundle import read_yaml
+from semloc.zoo.bundle import read_yaml, write_checksums
 from semloc.zoo.export import export_network
 from semloc.zoo.localizer import Localizer
 from semloc.zoo.mapbuild import BuiltMap, build_map
@@ -190,6 +191,22 @@ def test_a_changed_feature_store_or_bad_rerank_options_are_one_line(
     argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(tmp_path / "m")]
     one_line_error(capsys, [*argv, "--k", "3", "--rerank", "sift", "--rerank-k", "4"], "--rerank-k")
     one_line_error(capsys, [*argv, "--rerank-k", "2"], "--rerank-k: give --rerank")
+
+
+def test_a_map_built_at_another_input_size_localizes_at_that_size(photos, tmp_path):
+    built = _build(photos, tmp_path / "sized", ld=f"{TINY}@96x128")
+    spec = read_yaml(built.path / "localizer.yaml", "localizer")
+    assert spec["image_sizes"] == {"ld": [96, 128]}
+    localizer = Localizer.load(built.path)
+    assert localizer.models["ld"].image_size == (96, 128)
+    assert localizer.indexes["ld"].meta["image_size"] == [96, 128]
+    assert localizer.localize(photos / "IMG_0003.jpg", k=1).matches[0].path == "IMG_0003.jpg"
+    (built.path / "localizer.yaml").write_text(
+        (built.path / "localizer.yaml").read_text().replace("- 96\n", "- 120\n")
+    )
+    write_checksums(built.path)
+    with pytest.raises(SemlocInputError, match="index built from 96x128 images"):
+        Localizer.load(built.path)
 
 
 # ------------------------------------------------------------------------- resuming

@@ -265,7 +265,10 @@ def test_evaluate_reports_the_reranked_method_beside_the_global_one(tmp_path):
     "extra, needle",
     [
         (["--rerank", "sift", "--rerank-k", "0"], "rerank.k: expected an integer >= 1"),
-        (["--rerank", "sift", "--rerank-k", "21"], "--rerank-k: at most the candidates ranked (20)"),
+        (
+            ["--rerank", "sift", "--rerank-k", "21"],
+            "--rerank-k: at most the candidates ranked (20)",
+        ),
         (["--rerank-k", "5"], "--rerank-k: give --rerank"),
     ],
 )

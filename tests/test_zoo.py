@@ -356,6 +356,24 @@ def test_a_localizer_exported_with_rerank_scores_and_localizes_reranked(synthtow
     assert counts == sorted(counts, reverse=True) and result.verified.inliers == counts[0]
 
 
+def test_a_card_runs_at_another_input_size_by_name(synthtown_tiny, capsys, tmp_path):
+    card = load(TINY)
+    bigger = load(f"{TINY}@96x128")
+    assert card.image_size == (72, 96) and not card.resized
+    assert bigger.image_size == (96, 128) and bigger.resized and bigger.net is not card.net
+    image = next((synthtown_tiny / "overcast" / "rgb").glob("*.png"))
+    assert bigger.preprocess(image).shape == (1, 3, 96, 128)
+    ours, theirs = card.describe(image), bigger.describe(image)
+    assert ours.shape == theirs.shape and not torch.allclose(ours, theirs, atol=1e-4)
+    assert load(TINY).image_size == (72, 96)  # the card itself is unchanged
+    out = tmp_path / "sizes"
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", TINY]
+    one_line_error(capsys, [*argv, f"{TINY}@8x99999", "--out", str(out)], "image sides must be")
+    assert main([*argv, f"{TINY}@96x128", "--out", str(out)]) == 0
+    methods = json.loads((out / "report.json").read_text())["methods"]
+    assert set(methods) == {TINY, f"{TINY}@96x128"}
+
+
 # ---------------------------------------------------------------------------- cards
 def test_zoo_list_json_lists_every_card(capsys):
     assert main(["zoo", "list", "--json"]) == 0

@@ -101,6 +101,8 @@ PARAM_RANGES: dict[str, tuple[int, int]] = {
 takes them as C ints)."""
 STORE_KEYS = ("model_id", "model_hash", "modality", "traversal", "paths", "normalisation")
 """Store sidecar keys copied into the index sidecar (``None`` for a bare array)."""
+OPTIONAL_STORE_KEYS = ("image_size",)
+"""Store sidecar keys copied when the store has them (the models' input size: newer)."""
 INDEX_FILE, SIDECAR_FILE, PCA_FILE = "index.faiss", "index.json", "pca.npz"
 INDEX_FOLDER = "an index folder"  # what an output guard calls it
 _CHUNK_BYTES = 64 << 20  # database rows copied from a memmap into faiss at once
@@ -325,6 +327,9 @@ def _unpack(store_or_vectors: DescriptorStore | ArrayLike) -> tuple[np.ndarray, 
     if isinstance(store_or_vectors, DescriptorStore):
         vectors = store_or_vectors.vectors
         meta = {key: store_or_vectors.meta.get(key) for key in STORE_KEYS}
+        meta |= {
+            k: store_or_vectors.meta[k] for k in OPTIONAL_STORE_KEYS if k in store_or_vectors.meta
+        }
     else:
         vectors, meta = np.asarray(store_or_vectors), dict.fromkeys(STORE_KEYS)
     if vectors.ndim != 2 or len(vectors) == 0 or vectors.shape[1] == 0:

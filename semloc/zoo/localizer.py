@@ -47,6 +47,7 @@ from torch import Tensor
 from semloc.data.images import load_rgb
 from semloc.errors import (
     IMAGE_SIDES,
+    IMAGE_SIZE,
     TEXT,
     Check,
     SemlocInputError,
@@ -199,13 +200,28 @@ def spec_checks(spec: dict[str, Any]) -> dict[str, Check]:
 
 
 def _check_index(index: DescriptorIndex, model: ZooModel, where: Path) -> None:
-    """Refuse an index built from another model's (or another dimension's) descriptors."""
+    """Refuse an index built from another model's (or another dimension's, or another
+    input size's, when the index records it) descriptors."""
     if index.dim != model.descriptor_dim or index.meta.get("model_hash") != model.weights_sha256:
         raise SemlocInputError(
             f"{where}: index built for {index.meta.get('model_id')} ({index.dim}-d, weights "
             f"{str(index.meta.get('model_hash'))[:12]}), not for {model.name} "
             f"({model.descriptor_dim}-d, weights {model.weights_sha256[:12]})"
         )
+    size = index.meta.get("image_size")
+    if size is not None and model.image_size is not None and tuple(size) != model.image_size:
+        raise SemlocInputError(
+            f"{where}: index built from {size[0]}x{size[1]} images, the model runs at "
+            f"{model.image_size[0]}x{model.image_size[1]}"
+        )
+
+
+def _resized(models: dict[str, ZooModel], sizes: object, where: Path) -> dict[str, ZooModel]:
+    """The models ``image_sizes`` (``{role: [H, W]}``) runs at another input size."""
+    if not isinstance(sizes, dict) or not set(sizes) <= set(models):
+        raise SemlocInputError(f"{where}: image_sizes must map roles of models to [H, W]")
+    check_fields({"image_sizes": sizes}, {f"image_sizes.{r}": IMAGE_SIZE for r in sizes}, where)
+    return {role: models[role].at_size(tuple(size)) for role, size in sizes.items()}
 
 
 class Localizer:
@@ -250,6 +266,7 @@ class Localizer:
             role: load_model_bundle(_inside(folder, rel, where), verify=False)
             for role, rel in spec["models"].items()
         }
+        models |= _resized(models, spec.get("image_sizes") or {}, where)
         if not isinstance(models["segmentation"], SegmentationModel):
             raise SemlocInputError(f"{where}: models.segmentation is not a segmentation bundle")
         indexes = {}

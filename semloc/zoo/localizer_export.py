@@ -75,6 +75,7 @@ def map_store_meta(model: ZooModel, table: GeoImageTable) -> dict[str, Any]:
         "traversal": table.traversals,
         "paths": table.paths(),
         "normalisation": model.spec["descriptor"].get("normalisation", "none"),
+        "image_size": model.image_size and list(model.image_size),
     }
 
 
@@ -176,8 +177,9 @@ def localizer_spec(
     map_section: dict[str, Any],
     source: dict[str, Any],
 ) -> dict[str, Any]:
-    """The ``localizer.yaml`` of a bundle whose models lie in ``models/<role>/``."""
-    return {
+    """The ``localizer.yaml`` of a bundle whose models lie in ``models/<role>/`` (and the
+    input size of each one run at another size than its bundle's: ``image_sizes``)."""
+    spec = {
         "format": LOCALIZER_FORMAT,
         "name": name,
         "models": {role: f"models/{role}" for role in models},
@@ -186,6 +188,8 @@ def localizer_spec(
         "source": source,
         "created_with": f"semloc {__version__}",
     }
+    sizes = {role: list(m.image_size) for role, m in models.items() if m.resized and m.image_size}
+    return spec | ({"image_sizes": sizes} if sizes else {})
 
 
 def decision_fusion(w: float, k: int, reference_queries: str) -> dict[str, Any]:

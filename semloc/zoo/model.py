@@ -15,7 +15,9 @@ refused in one line instead of allocating without bound or describing wrongly.
 
 from __future__ import annotations
 
+import copy
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
@@ -28,6 +30,7 @@ from torch import Tensor, nn
 from semloc.descriptors.handcrafted import ALLOWED_GRIDS, class_ratio_pyramid_soft
 from semloc.errors import (
     BOOLEAN,
+    IMAGE_SIDES,
     IMAGE_SIZE,
     TEXT,
     Check,
@@ -58,6 +61,8 @@ MAX_CLASSES = 256
 MAX_WIDTH = 4096
 """Most channels of a convolution or decoder, and the largest kernel or pool size."""
 MAX_DIM = 1 << 20
+SIZED_NAME = re.compile(r"(?P<name>.+)@(?P<height>\d+)x(?P<width>\d+)")
+"""A model name with an input size, ``NAME@HxW`` (:func:`split_image_size`)."""
 """Longest vector a network argument may size: fusion input and output, hidden layer, PCA."""
 
 _PAIR = list_of(integer(1, MAX_WIDTH), 2)
@@ -111,6 +116,7 @@ class ZooModel(nn.Module):
         self.spec = spec
         self.training_config = training
         self.path = path
+        self.bundle_image_size = spec["input"].get("image_size")
         self._inference: tuple[tuple, Callable[[Tensor], Tensor]] | None = None
         self.eval()
 
@@ -141,6 +147,23 @@ class ZooModel(nn.Module):
     def weights_sha256(self) -> str:
         """sha256 of the weights file: the model hash recorded by stores and indexes."""
         return str(self.spec["weights"]["sha256"])
+
+    @property
+    def resized(self) -> bool:
+        """Whether the model runs at another input size than its bundle's ``model.yaml``."""
+        return self.spec["input"].get("image_size") != self.bundle_image_size
+
+    def at_size(self, size: tuple[int, int]) -> ZooModel:
+        """The same network (shared weights) fed images of ``size`` = ``(H, W)``: NetVLAD,
+        GeM-like and segmentation networks are fully convolutional, so a larger input
+        gives more local features (often higher recall on real photographs) for the same
+        descriptor. A fusion network's input is a vector: refused."""
+        if self.image_size is None:
+            raise SemlocInputError(f"{self.path}: a {self.modality} model has no image size")
+        resized = copy.copy(self)
+        resized.spec = copy.deepcopy(self.spec)
+        resized.spec["input"]["image_size"] = [int(size[0]), int(size[1])]
+        return resized
 
     def forward(self, batch: Tensor) -> Tensor:
         return self.net(batch)
@@ -309,11 +332,29 @@ def load_model_bundle(folder: str | os.PathLike, verify: bool = True) -> ZooMode
     return model
 
 
+def split_image_size(name: str | os.PathLike) -> tuple[str | os.PathLike, tuple[int, int] | None]:
+    """``NAME@HxW`` -> (``NAME``, ``(H, W)``); any other name (or an existing folder whose
+    name only looks so) -> (itself, None). A side outside
+    :data:`~semloc.errors.IMAGE_SIDES` is one line."""
+    found = SIZED_NAME.fullmatch(str(name))
+    if found is None or Path(name).is_dir():
+        return name, None
+    size = int(found["height"]), int(found["width"])
+    low, high = IMAGE_SIDES
+    if not all(low <= side <= high for side in size):
+        raise SemlocInputError(f"{name}: image sides must be in [{low}, {high}], got {size}")
+    return found["name"], size
+
+
 def load(name_or_path: str | os.PathLike, zoo: str | os.PathLike | None = None) -> ZooModel:
     """A zoo model, ready for inference: a bundle folder, or the name of a card in ``zoo``
     (default: the packaged cards; its bundle found as :mod:`semloc.zoo.cards` says).
+    ``NAME@HxW`` runs the model at input size ``H x W`` instead of its card's
+    (:meth:`ZooModel.at_size`; e.g. ``netvlad-ld-imagenet@240x320``).
 
     Checksums are verified before anything is read; a changed or truncated file is
     refused with a :class:`~semloc.errors.SemlocInputError` naming it.
     """
-    return load_model_bundle(resolve_bundle(name_or_path, zoo))
+    name, size = split_image_size(name_or_path)
+    model = load_model_bundle(resolve_bundle(name, zoo))
+    return model if size is None else model.at_size(size)
