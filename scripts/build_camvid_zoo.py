@@ -25,14 +25,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from semloc.cli import main as semloc_main
-from semloc.data.images import load_label, load_rgb
-from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.data.readers import read_dataset
 from semloc.io import write_json_atomic
 from semloc.zoo.bundle import read_yaml, write_yaml
+from semloc.zoo.card_metrics import segmentation_iou
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
 from semloc.zoo.export import METRICS_FILE, export_checkpoint
 from semloc.zoo.model import load
@@ -69,25 +66,11 @@ def test_iou(bundle: Path, camvid: Path) -> dict:
     """Per-class IoU and mean of the bundle on CamVid test at the label resolution."""
     model = load(bundle)
     table = read_dataset(camvid)
-    test = table.subset(table.column("split") == "test")
-    conf = np.zeros((N_CLASSES, N_CLASSES), dtype=np.int64)
-    paths, labels = list(test.absolute("path")), list(test.absolute("label_path"))
-    for start in range(0, len(paths), 8):
-        images = [load_rgb(p) for p in paths[start : start + 8]]
-        for predicted, label in zip(model.segment(images), labels[start : start + 8], strict=True):
-            truth = load_label(label)
-            keep = truth != VOID
-            pairs = truth[keep].astype(np.int64) * N_CLASSES + predicted[keep]
-            conf += np.bincount(pairs, minlength=N_CLASSES**2).reshape(N_CLASSES, N_CLASSES)
-    inter = np.diag(conf).astype(float)
-    union = conf.sum(0) + conf.sum(1) - inter
-    per_class = {
-        name: round(float(inter[c] / union[c]), 4) for c, name in enumerate(CAMVID_CLASSES)
-    }
+    scores = segmentation_iou(model, table.subset(table.column("split") == "test"))
     return {
-        "test/miou": round(float(np.mean(list(per_class.values()))), 4),
-        **{f"test/iou/{name}": value for name, value in per_class.items()},
-        "test/images": len(paths),
+        "test/miou": scores["miou"],
+        **{f"test/iou/{name}": value for name, value in scores["per_class_iou"].items()},
+        "test/images": scores["images"],
     }
 
 

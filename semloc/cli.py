@@ -126,6 +126,14 @@ def _cmd_data_synthtown(args: argparse.Namespace) -> None:
     print(f"SynthTown {args.preset!r} (seed {args.seed}): {len(table)} images in {out}")
 
 
+def _cmd_data_camvid_c(args: argparse.Namespace) -> None:
+    from semloc.data.camvid_c import CONDITIONS, build_camvid_c
+
+    conditions = tuple(args.conditions or CONDITIONS)
+    out = build_camvid_c(args.camvid, args.out, seed=args.seed, conditions=conditions)
+    print(f"CamVid-C ({', '.join(conditions)}; seed {args.seed}) in {out}")
+
+
 def _cmd_data_info(args: argparse.Namespace) -> None:
     from semloc.data.readers import read_dataset, resolve_format
 
@@ -164,7 +172,7 @@ def _cmd_data_split(args: argparse.Namespace) -> None:
 
 
 def _add_data_commands(sub) -> None:
-    """``semloc data synthtown|info|split``."""
+    """``semloc data synthtown|camvid-c|info|split``."""
     from semloc.data.synthtown import PRESET_NAMES
 
     data = sub.add_parser("data", help="generate and inspect datasets")
@@ -175,6 +183,14 @@ def _add_data_commands(sub) -> None:
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--size", type=_size, default=None, help="image size WxH (default: preset)")
     p.set_defaults(func=_cmd_data_synthtown)
+    p = dsub.add_parser("camvid-c", help="CamVid test under fixed adverse conditions")
+    p.add_argument("--camvid", required=True, help="a CamVid folder (test/, testannot/)")
+    p.add_argument("--out", required=True, help="a new or empty folder (one per condition)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument(
+        "--conditions", nargs="+", default=None, help="night dusk fog rain snow (default: all)"
+    )
+    p.set_defaults(func=_cmd_data_camvid_c)
     p = dsub.add_parser("info", help="counts per traversal / role / split of a dataset")
     p.add_argument("path", help="dataset folder or manifest.csv")
     p.add_argument("--format", default=None, help="reader name (default: detect)")

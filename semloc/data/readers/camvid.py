@@ -159,8 +159,12 @@ def _annotation_dir(root: Path, split: str) -> Path | None:
 
 
 def is_camvid_layout(root: Path) -> bool:
-    """True when ``root`` has a ``train/`` folder and its annotation folder."""
-    return (root / "train").is_dir() and _annotation_dir(root, "train") is not None
+    """True when ``root`` has a split folder (``train/``, ``val/`` or ``test/``: CamVid-C
+    has only ``test/``) and its annotation folder."""
+    return any(
+        (root / split).is_dir() and _annotation_dir(root, split) is not None
+        for split in SPLIT_FOLDERS
+    )
 
 
 def _label_for(image: Path, annotations: Path, cache: Path) -> Path:
@@ -189,7 +193,8 @@ def read_camvid(root: str | Path, label_cache: str | Path | None = None) -> GeoI
     root = require_dataset_dir(root)
     if not is_camvid_layout(root):
         raise SemlocInputError(
-            f"{root}: not a CamVid folder (expected train/ with trainannot/ or train_labels/)"
+            f"{root}: not a CamVid folder (expected train/, val/ or test/ with <split>annot/ "
+            "or <split>_labels/)"
         )
     cache = Path(label_cache) if label_cache is not None else root / "labels11"
     records = []
