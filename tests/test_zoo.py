@@ -337,6 +337,43 @@ def test_adaptive_localizer_exports_its_weight_model_and_answers_like_a_fresh_fi
     assert result.matches[0].index == int(found["fused"].indices[0, 0])
 
 
+def test_a_localizer_exported_with_rerank_scores_and_localizes_reranked(synthtown_tiny, tmp_path):
+    from semloc.retrieval.rerank.options import RerankOptions
+
+    models = [
+        find_card(LOCALIZER).bundle_folder() / "models" / r for r in ("segmentation", "ld", "sd")
+    ]
+    options = RerankOptions(matcher="sift", k=5)
+    out = export_localizer(*models, synthtown_tiny, tmp_path / "loc", k=5, rerank=options)
+    metrics = json.loads((out / "metrics.json").read_text())
+    fused, reranked = metrics["fused"]["recall@N"], metrics["fused+rerank-sift"]["recall@N"]
+    # re-ranking reorders the top 5 only: what is in them (recall@5) cannot change
+    assert reranked["5"] == fused["5"] and 0 < fused["5"] <= 1, (fused, reranked)
+    localizer = Localizer.load(out)
+    result = localizer.localize(next((synthtown_tiny / "night" / "rgb").glob("*.png")), k=5)
+    assert result.verified is not None and result.verified.matcher == "sift"
+    counts = [m.inliers for m in result.matches]
+    assert counts == sorted(counts, reverse=True) and result.verified.inliers == counts[0]
+
+
+def test_a_card_runs_at_another_input_size_by_name(synthtown_tiny, capsys, tmp_path):
+    card = load(TINY)
+    bigger = load(f"{TINY}@96x128")
+    assert card.image_size == (72, 96) and not card.resized
+    assert bigger.image_size == (96, 128) and bigger.resized and bigger.net is not card.net
+    image = next((synthtown_tiny / "overcast" / "rgb").glob("*.png"))
+    assert bigger.preprocess(image).shape == (1, 3, 96, 128)
+    ours, theirs = card.describe(image), bigger.describe(image)
+    assert ours.shape == theirs.shape and not torch.allclose(ours, theirs, atol=1e-4)
+    assert load(TINY).image_size == (72, 96)  # the card itself is unchanged
+    out = tmp_path / "sizes"
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", TINY]
+    one_line_error(capsys, [*argv, f"{TINY}@8x99999", "--out", str(out)], "image sides must be")
+    assert main([*argv, f"{TINY}@96x128", "--out", str(out)]) == 0
+    methods = json.loads((out / "report.json").read_text())["methods"]
+    assert set(methods) == {TINY, f"{TINY}@96x128"}
+
+
 # ---------------------------------------------------------------------------- cards
 def test_zoo_list_json_lists_every_card(capsys):
     assert main(["zoo", "list", "--json"]) == 0
