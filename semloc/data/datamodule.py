@@ -254,27 +254,27 @@ class GeoDataModule(L.LightningDataModule):
         else:
             table = self._split(table)
             splits = {split: table.rows_of_split(split) for split in SPLITS}
-        tuples = self.hparams.train_on in RETRIEVAL_TRAINING
+        retrieval = self.hparams.train_on in RETRIEVAL_TRAINING
         for split, rows in splits.items():
             if not rows.any():
                 continue
             sub = table.subset(rows)
             if {"database", "query"} <= set(sub.column("role")):
                 self.tables[split] = sub.database_and_queries()
-            elif tuples:
+            elif retrieval:
                 raise SemlocInputError(
                     f"{table.source}: split {split!r} needs both database and query images"
                 )
             labelled = sub.column("label_path") != ""
-            if not tuples and labelled.any():
+            if not retrieval and labelled.any():
                 self.labelled[split] = sub.subset(labelled)
         if whole or stage not in (None, "fit"):
             return
-        if tuples and ("train" not in self.tables or "val" not in self.tables):
+        if retrieval and ("train" not in self.tables or "val" not in self.tables):
             raise SemlocInputError(f"{table.source}: needs non-empty train and val splits")
         if places:
             self._cut_places(table)
-        if not tuples and ("train" not in self.labelled or not self.loader_roles("val")):
+        if not retrieval and ("train" not in self.labelled or not self.loader_roles("val")):
             raise SemlocInputError(
                 f"{table.source}: train_on=labelled_images needs train images with a "
                 "label_path and a val split"
