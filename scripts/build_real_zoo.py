@@ -37,12 +37,8 @@ from typing import Any
 
 from semloc.cli import main as semloc_main
 from semloc.data.readers import read_dataset
-from semloc.models.netvlad import (
-    PlaceRecognitionNet,
-    build_place_recognition_net,
-    kmeans_centroids,
-    sample_local_features,
-)
+from semloc.models.aggregators import build_place_recognition_net
+from semloc.models.netvlad import PlaceRecognitionNet, kmeans_centroids, sample_local_features
 from semloc.zoo.bundle import read_yaml, write_yaml
 from semloc.zoo.cards import CARDS_DIR, REPO_ZOO, bundle_fields
 from semloc.zoo.export import export_network

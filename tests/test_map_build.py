@@ -26,7 +26,7 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.geo import haversine
 from semloc.io import OUTPUT_MARKER
-from semloc.models.netvlad import build_place_recognition_net
+from semloc.models.aggregators import build_place_recognition_net
 from semloc.signals import Interrupted
 from semloc.zoo.bundle import read_yaml, write_checksums
 from semloc.zoo.export import export_network

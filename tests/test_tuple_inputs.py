@@ -2,7 +2,7 @@
 
 import torch
 
-from semloc.models.netvlad import build_place_recognition_net
+from semloc.models.aggregators import build_place_recognition_net
 from semloc.training.tuple_inputs import TupleInputs
 
 
