@@ -349,11 +349,16 @@ def test_a_localizer_exported_with_rerank_scores_and_localizes_reranked(synthtow
     fused, reranked = metrics["fused"]["recall@N"], metrics["fused+rerank-sift"]["recall@N"]
     # re-ranking reorders the top 5 only: what is in them (recall@5) cannot change
     assert reranked["5"] == fused["5"] and 0 < fused["5"] <= 1, (fused, reranked)
+    section = read_yaml(out / "localizer.yaml", "localizer")["rerank"]
+    assert section["options"]["rule"] == "mixed" and 0.0 <= section["options"]["w"] <= 1.0
+    assert section["w_source"].startswith("fitted on") and "validation" in section["w_source"]
+    grid = section["validation_recall@1"]
+    assert grid[str(section["options"]["w"])] == max(grid.values())  # the w it chose is best
     localizer = Localizer.load(out)
+    assert localizer.reranker is not None and localizer.reranker.options.rule == "mixed"
     result = localizer.localize(next((synthtown_tiny / "night" / "rgb").glob("*.png")), k=5)
     assert result.verified is not None and result.verified.matcher == "sift"
-    counts = [m.inliers for m in result.matches]
-    assert counts == sorted(counts, reverse=True) and result.verified.inliers == counts[0]
+    assert result.verified.inliers == result.matches[0].inliers
 
 
 def test_a_card_runs_at_another_input_size_by_name(synthtown_tiny, capsys, tmp_path):

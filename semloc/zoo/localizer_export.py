@@ -314,6 +314,12 @@ def export_localizer(
                 spec["fusion"] |= {"rule": "adaptive", "adaptive": adaptive}
             localizer.adaptive = adaptive_rule(spec["fusion"], str(tmp / LOCALIZER_FILE))
             localizer.reference = read_reference(tmp / REFERENCE_FILE)
+        if localizer.reranker is not None:  # the mixed rule's w, on the validation queries
+            val_fused = localizer.search(_describe_table(models, val))["fused"]
+            localizer.reranker, record = localizer.reranker.fitted_on(
+                val_fused, table_images(val), val, database
+            )
+            spec["rerank"] = rerank_section(localizer.reranker.options) | record
         metrics = _test_metrics(localizer, test, _describe_table(models, test))
         write_json_atomic(tmp / METRICS_FILE, {"split": "test", "queries": len(test), **metrics})
         write_yaml(tmp / LOCALIZER_FILE, spec)

@@ -6,27 +6,33 @@ A bundle written with ``--rerank MATCHER`` (``semloc map build`` and ``semloc ex
 ``localizer.yaml``: the :class:`~semloc.retrieval.rerank.options.RerankOptions` they
 were extracted with. :class:`BundleReranker` then re-orders the first ``k`` of the
 localizer's final (fused) list by the inliers of each candidate with the query
-(:mod:`semloc.retrieval.rerank`, the inlier rule: a bundle has no validation queries to
-fit the mixed rule on), and keeps the verified matches of the chosen image, which
-``--viz`` draws. A bundle without the section localizes exactly as before.
+(:mod:`semloc.retrieval.rerank`): by the inlier count in a ``map build`` bundle, which
+has no validation queries, and by the mixed rule (inliers and the fused similarity) with
+``w`` fitted on the validation queries in an ``export --localizer`` bundle. It keeps the
+verified matches of the chosen image, which ``--viz`` draws. A bundle without the
+section localizes exactly as before.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from semloc.data.feature_store import FeatureStore
 from semloc.errors import SemlocInputError
+from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
 from semloc.retrieval.rerank.map_features import build_map_features, open_map_features
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
-from semloc.retrieval.rerank.rules import apply_rule
+from semloc.retrieval.rerank.rules import apply_rule, check_w, fit_w
 from semloc.retrieval.search import SearchResult
+
+if TYPE_CHECKING:
+    from semloc.data.table import GeoImageTable
 
 STORE = "map/local-features"
 """Where a bundle keeps its map's local features (``.npy`` + ``.json``)."""
@@ -84,11 +90,12 @@ def read_options(section: object, where: str, list_k: int) -> RerankOptions:
         options.check()
     except SemlocInputError as exc:
         raise SemlocInputError(f"{where}: {exc}") from None
-    if options.k > list_k or options.rule != "inliers":
-        raise SemlocInputError(
-            f"{where}: rerank needs k <= fusion.k ({list_k}) and rule 'inliers', got "
-            f"k {options.k}, rule {options.rule!r}"
-        )
+    if options.k > list_k:
+        raise SemlocInputError(f"{where}: rerank.k {options.k} exceeds fusion.k {list_k}")
+    try:
+        check_w(options.rule, options.w)
+    except SemlocInputError as exc:
+        raise SemlocInputError(f"{where}: {exc}") from None
     return options
 
 
@@ -106,13 +113,39 @@ class BundleReranker:
         features = open_map_features(store, extractor, paths)
         return cls(Reranker(options, features, extractor, make_matcher(options)))
 
-    def rerank(
+    def with_rule(self, rule: str, w: float | None) -> BundleReranker:
+        """The same map features, extractor and matcher, re-ranking by ``rule`` / ``w``."""
+        options = replace(self.options, rule=rule, w=w).check()
+        check_w(rule, w)
+        r = self.reranker
+        return BundleReranker(Reranker(options, r.store, r.extractor, r.matcher))
+
+    def fitted_on(
+        self,
+        result: SearchResult,
+        photos: Iterable[np.ndarray],
+        queries: GeoImageTable,
+        database: GeoImageTable,
+    ) -> tuple[BundleReranker, dict[str, Any]]:
+        """The mixed rule with ``w`` fitted on validation queries (their fused lists
+        ``result`` and photographs): :func:`~semloc.retrieval.rerank.rules.fit_w`, the
+        ``w`` with the best validation Recall@1; and its record for ``localizer.yaml``."""
+        counts, _ = self.inliers(result, photos)
+        hits = is_positive_matrix(result.indices, positives_from_table(queries, database))
+        w, recall = fit_w(result, counts, hits, np.ones(len(counts), dtype=bool))
+        record = {
+            "w_source": f"fitted on {len(counts)} validation queries",
+            "validation_recall@1": {str(key): round(value, 4) for key, value in recall.items()},
+        }
+        return self.with_rule("mixed", w), record
+
+    def inliers(
         self, result: SearchResult, photos: Iterable[np.ndarray]
-    ) -> tuple[SearchResult, np.ndarray, list[Verified]]:
-        """``result`` (one row per photo; the photos are read one at a time) with each
-        row's first ``k`` reordered by inliers, those ``(m, k)`` inlier counts in the new
-        order, and each photo's verified matches with its new top-1."""
-        k, rows = self.options.k, result.indices[:, : self.options.k]
+    ) -> tuple[np.ndarray, list[list[tuple[np.ndarray, np.ndarray]]]]:
+        """The ``(m, k)`` inlier counts of each photo (read one at a time) with the first
+        ``k`` candidates of its row of ``result``, and the verified matches of each pair
+        (query and map positions in the matching image), in the list's order."""
+        rows = result.indices[:, : self.options.k]
         counts = np.zeros(rows.shape, dtype=np.int64)
         matches: list[list[tuple[np.ndarray, np.ndarray]]] = []
         for i, photo in enumerate(photos):
@@ -123,11 +156,28 @@ class BundleReranker:
                 counts[i, j] = len(pairs)
                 found.append((query.points[pairs[:, 0]], candidate.points[pairs[:, 1]]))
             matches.append(found)
-        reranked = apply_rule(result, counts, "inliers")
-        order = np.argsort(-counts, axis=1, kind="stable")  # apply_rule's order
+        return counts, matches
+
+    def rerank(
+        self, result: SearchResult, photos: Iterable[np.ndarray]
+    ) -> tuple[SearchResult, np.ndarray, list[Verified]]:
+        """``result`` (one row per photo) with each row's first ``k`` reordered by the
+        options' rule (the inlier count, or the mixed rule of its ``w``), those ``(m, k)``
+        inlier counts in the new order, and each photo's verified matches with its new
+        top-1."""
+        counts, matches = self.inliers(result, photos)
+        reranked = apply_rule(result, counts, self.options.rule, self.options.w)
+        k = counts.shape[1]
+        order = np.array(
+            [
+                [list(old).index(new) for new in head]
+                for old, head in zip(result.indices[:, :k], reranked.indices[:, :k], strict=True)
+            ],
+            dtype=np.int64,
+        ).reshape(counts.shape)
         size = (int(self.options.size[0]), int(self.options.size[1]))
         verified = [
             Verified(self.options.matcher, size, *matches[i][order[i, 0]])
             for i in range(len(matches))
         ]
-        return reranked, np.take_along_axis(counts, order, axis=1)[:, :k], verified
+        return reranked, np.take_along_axis(counts, order, axis=1), verified
