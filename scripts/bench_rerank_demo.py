@@ -3,10 +3,12 @@
 The demo localizer ``localizer-synthtown-small`` (SynthTown ``small``, seed 0, the
 overcast-reference traversal as the map) is exported again from its own three models with
 ``rerank=`` SIFT, k = 10, matching at ``--size`` (the renders are 120x160, enlarged);
-the test queries are then localized by both bundles through ``Localizer.localize_many``,
-the online path. Recorded per bundle: R@1, R@5 and Top-1 recall@5 m / 25 m, overall and
-per condition; latency per query (median of ``--latency-queries`` one-at-a-time calls,
-after a warm-up); and the JSON of the demo's night sample (``zoo/samples``).
+its mixed rule's ``w`` is fitted on the validation queries. The test queries are then
+localized through ``Localizer.localize_many``, the online path: by the demo bundle
+(global), and by the new one with its mixed rule and with the inlier rule. Recorded for
+each: R@1, R@5 and Top-1 recall@5 m / 25 m, overall and per condition; the latency per
+query (median of ``--latency-queries`` one-at-a-time calls, after a warm-up); and the
+JSON of the demo's night sample (``zoo/samples``).
 
 Writes the key ``demo_localizer`` of benchmarks/results/rerank.json (other keys are kept).
 Run it alone:
@@ -29,6 +31,7 @@ from semloc.data.synthtown import generate
 from semloc.io import write_json_atomic
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.rerank.options import RerankOptions
+from semloc.zoo.bundle import read_yaml
 from semloc.zoo.cards import find_card
 from semloc.zoo.localizer import Localizer
 from semloc.zoo.localizer_export import export_localizer
@@ -89,6 +92,7 @@ def main() -> None:
     out = WORK / f"{DEMO}-rerank-{args.matcher}"
     start = time.perf_counter()
     export_localizer(*models, DATA, out, traversals=["overcast-reference"], k=10, rerank=options)
+    # (the mixed rule's w is fitted on the validation queries; the inlier rule is scored too)
     export_s = time.perf_counter() - start
     reranked = Localizer.load(out)
     if reranked.map_rows.paths != plain.map_rows.paths:
@@ -101,7 +105,13 @@ def main() -> None:
     record = {"command": COMMAND, "cpu": cpu(), "queries": len(queries), "map": len(database)}
     record["options"] = {"matcher": args.matcher, "k": args.k, "size": list(args.size)}
     record["export_with_rerank_s"] = round(export_s, 1)
-    for name, localizer in (("global", plain), (f"rerank-{args.matcher}", reranked)):
+    by_inliers = Localizer.load(out)  # the same bundle, re-ranking by the inlier count alone
+    assert by_inliers.reranker is not None
+    by_inliers.reranker = by_inliers.reranker.with_rule("inliers", None)
+    record["mixed_rule"] = read_yaml(out / "localizer.yaml", "localizer")["rerank"]
+    rerank = f"rerank-{args.matcher}"
+    runs = (("global", plain), (f"{rerank}-mixed", reranked), (f"{rerank}-inliers", by_inliers))
+    for name, localizer in runs:
         found, seconds = scores(localizer, queries, database)
         found["localize_many_s"] = round(seconds, 1)
         found["latency_ms_per_query"] = latency_ms(localizer, picked)
