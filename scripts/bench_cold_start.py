@@ -24,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -89,6 +90,7 @@ def main() -> int:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=REPO)
     medians = {t: {c: statistics.median(v) for c, v in r.items()} for t, r in runs.items()}
     payload = {
+        "cpu": cpu_record(),
         "benchmark": "cold_start",
         "command": " ".join(["python", "scripts/bench_cold_start.py", *sys.argv[1:]]),
         "baseline": args.baseline,

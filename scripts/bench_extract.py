@@ -1,4 +1,4 @@
-"""`semloc extract` speed: the plain network against the optimised inference path.
+"""`semloc extract` speed: the plain network against the inference path chosen for the CPU.
 
 One run, one checkpoint, one dataset (SynthTown ``small``, every image of every
 traversal, MobileNetV2 + NetVLAD at 120x160): each variant writes its stores with
@@ -6,9 +6,10 @@ traversal, MobileNetV2 + NetVLAD at 120x160): each variant writes its stores wit
 forward passes, store writing), best of ``--repeats``:
 
 - ``old``: the plain network, whole batches (``optimised=False``), fp32;
-- ``new``: :func:`semloc.models.inference.inference_network` (BatchNorm folded,
-  channels-last) in cache-sized CPU passes, fp32;
-- ``new_bf16``: the same under bf16 autocast (``--precision bf16``).
+- ``new``: the inference path chosen for this CPU
+  (:func:`semloc.models.inference.inference_runner`: calibrated once, cached), fp32;
+- ``new_bf16``: the same under bf16 autocast (``--precision bf16``), only on a CPU with
+  native bf16 (elsewhere it is refused, and the refusal is recorded).
 
 Beside the speed:
 
@@ -16,24 +17,28 @@ Beside the speed:
   (the fp32 path must be identical up to float rounding);
 - Recall@1/5/10 on the test split (all query conditions against the overcast
   reference), so a faster variant that moves the ranking shows by how much;
-- ``changes``: forward passes alone (no decoding, no store), one change at a time, so
-  each one's share of the speed-up shows; ``store_write_ms_per_row``: the store writer
-  alone, with the old progress policy (flush after every batch) and the new one (every
-  few seconds), which both extraction variants above use; ``segmentation_images_per_s``:
-  DeepLabV3+ forward passes, plain and through the inference copy (`segment predict`);
-  ``loader_workers``: the new fp32 extraction with 0, 1 and 2 DataLoader workers.
+- ``calibration``: the plan chosen, what choosing it took, and the timings it was chosen
+  from (a fresh ``$SEMLOC_HOME`` in ``--work``, so this run measures it);
+- ``changes``: forward passes alone (no decoding, no store), every candidate plan on
+  batches of 64, so each change's share shows, with the chosen plan against plain;
+  ``bound``: the forward pass's GFLOP/s against the CPU's measured fp32 matmul peak;
+  ``store_write_ms_per_row``: the store writer alone, with the old progress policy
+  (flush after every batch) and the new one (every few seconds);
+  ``segmentation_images_per_s``: DeepLabV3+ forward passes, plain and through the path
+  chosen for it (`segment predict`); ``loader_workers``: the new fp32 extraction with 0,
+  1 and 2 DataLoader workers.
 
 The checkpoint is a short ``semloc fit`` of configs/netvlad/synthtown_rgb.yaml
 (``--train-batches`` steps): speed does not depend on how long it trained.
 
-Writes benchmarks/results/extract.json.
+Writes this CPU's entry of benchmarks/results/extract.json (keyed by CPU: the other
+CPUs' entries are kept).
 Usage: python scripts/bench_extract.py [--repeats N] [--work DIR]
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import shutil
 import sys
@@ -42,13 +47,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
 
 from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
 from semloc.data.descriptor_store import PROGRESS_EVERY_S, DescriptorStore, DescriptorStoreWriter
 from semloc.data.loading import resolve_workers
-from semloc.io import write_json_atomic
-from semloc.models.inference import batch_runner, inference_network
+from semloc.errors import SemlocInputError
+from semloc.hardware import cpu_record, require_native_bf16, write_per_cpu
+from semloc.models.inference import inference_runner
+from semloc.models.inference_plan import (
+    CPU_CANDIDATES,
+    PLAIN,
+    InferencePlan,
+    cache_path,
+    chosen_plan,
+    plan_key,
+    read_cache,
+)
 from semloc.models.segmentation import build_deeplabv3plus
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import exact_search
@@ -58,6 +75,8 @@ from semloc.tasks.place_recognition import PlaceRecognitionModule
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "netvlad" / "synthtown_rgb.yaml"
 DATABASE = "overcast-reference"
+SIZE = (120, 160)
+BATCH = 64  # images per extraction batch
 # name: (precision, optimised)
 VARIANTS = {"old": ("fp32", False), "new": ("fp32", True), "new_bf16": ("bf16", True)}
 
@@ -138,32 +157,53 @@ def test_recall(rows: dict[str, np.ndarray], data: Path) -> dict[str, float]:
     return {f"recall@{n}": result["recall@N"][n] for n in (1, 5, 10)}
 
 
+def load_net(ckpt: Path) -> nn.Module:
+    return PlaceRecognitionModule.load_from_checkpoint(ckpt, map_location="cpu").net.eval()
+
+
+def calibration(ckpt: Path) -> dict:
+    """The plan extraction will run, chosen now in this run's fresh ``$SEMLOC_HOME``: its
+    name, the seconds the choice took and the timings it was made from."""
+    net, sample = load_net(ckpt), torch.rand(BATCH, 3, *SIZE)
+    start = time.perf_counter()
+    plan = chosen_plan(net, sample, "fp32")
+    seconds = time.perf_counter() - start
+    entry = read_cache(cache_path())[plan_key(net, sample, "fp32")]
+    return {"plan": plan.name, "seconds": round(seconds, 2), "pass_seconds": entry["seconds"]}
+
+
+def timed_passes(network: nn.Module, plan: InferencePlan, images: torch.Tensor) -> float:
+    start = time.perf_counter()
+    for batch in images.split(BATCH):
+        for chunk in plan.passes(batch):
+            network(chunk)
+    return time.perf_counter() - start
+
+
 def forward_changes(ckpt: Path, repeats: int) -> dict[str, float]:
-    """Images/s of the forward passes alone (512 random 120x160 images), one change at a
-    time: layout, BatchNorm folding, images per pass."""
-    net = PlaceRecognitionModule.load_from_checkpoint(ckpt, map_location="cpu").net.eval()
-    images = torch.rand(512, 3, 120, 160, generator=torch.Generator().manual_seed(0))
-    last = images.contiguous(memory_format=torch.channels_last)
-    laid_out = copy.deepcopy(net).to(memory_format=torch.channels_last)
-    folded = inference_network(net)
-    cases = {
-        "plain, 64 per pass": (net, images, 64),
-        "channels-last, 64 per pass": (laid_out, last, 64),
-        "channels-last + folded BatchNorm, 64 per pass": (folded, last, 64),
-        "channels-last + folded BatchNorm, 16 per pass": (folded, last, 16),
-    }
-    speeds = {}
+    """Images/s of the forward passes alone (512 random 120x160 images in batches of 64),
+    for every candidate plan and channels-last alone, best of ``repeats`` interleaved."""
+    net = load_net(ckpt)
+    images = torch.rand(512, 3, *SIZE, generator=torch.Generator().manual_seed(0))
+    plans = (*CPU_CANDIDATES, InferencePlan(channels_last=True))
+    networks = {plan: plan.network(net) for plan in plans}
+    best = dict.fromkeys(plans, float("inf"))
     with torch.no_grad():
-        for name, (model, batch, per_pass) in cases.items():
-            model(batch[:per_pass])  # warm-up
-            best = float("inf")
-            for _ in range(repeats):
-                start = time.perf_counter()
-                for chunk in batch.split(per_pass):
-                    model(chunk)
-                best = min(best, time.perf_counter() - start)
-            speeds[name] = round(len(batch) / best, 1)
-    return speeds
+        for plan in plans:
+            timed_passes(networks[plan], plan, images[:BATCH])  # warm-up
+        for _ in range(repeats):
+            for plan in plans:
+                best[plan] = min(best[plan], timed_passes(networks[plan], plan, images))
+    return {plan.name: round(len(images) / seconds, 1) for plan, seconds in best.items()}
+
+
+def gflop_per_image(ckpt: Path) -> float:
+    """Forward-pass GFLOP of one 120x160 image (torch's FLOP counter: convolutions and
+    matrix products)."""
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        load_net(ckpt)(torch.rand(1, 3, *SIZE))
+    return counter.get_total_flops() / 1e9
 
 
 def store_write_ms_per_row(work: Path, rows: int, dim: int, batch: int = 64) -> dict[str, float]:
@@ -186,14 +226,15 @@ def store_write_ms_per_row(work: Path, rows: int, dim: int, batch: int = 64) -> 
     return speeds
 
 
-def segmentation_forward(repeats: int) -> dict[str, float]:
-    """Images/s of DeepLabV3+ (MobileNetV2 encoder, 11 classes, 120x160, 16 per pass) as
-    `semloc segment predict` runs it: the plain network against its inference copy."""
+def segmentation_forward(repeats: int) -> dict[str, float | str]:
+    """Images/s of DeepLabV3+ (MobileNetV2 encoder, 11 classes, 120x160, 16 per call) as
+    `semloc segment predict` runs it: the plain network against the path chosen for it."""
     net = build_deeplabv3plus(encoder="mobilenet_v2").eval()
-    images = torch.rand(128, 3, 120, 160, generator=torch.Generator().manual_seed(0))
-    speeds = {}
+    images = torch.rand(128, 3, *SIZE, generator=torch.Generator().manual_seed(0))
+    plan = chosen_plan(net, images[:16], "fp32")
+    speeds: dict[str, float | str] = {"chosen plan": plan.name}
     with torch.no_grad():
-        for name, run in (("plain", net), ("inference copy", batch_runner(inference_network(net)))):
+        for name, run in (("plain", net), ("chosen path", inference_runner(net))):
             run(images[:16])  # warm-up
             best = float("inf")
             for _ in range(repeats):
@@ -205,6 +246,28 @@ def segmentation_forward(repeats: int) -> dict[str, float]:
     return speeds
 
 
+def bf16_refusal() -> str | None:
+    """Why bf16 is not measured on this CPU (the line ``--precision bf16`` gives), or None."""
+    try:
+        require_native_bf16()
+    except SemlocInputError as exc:
+        return str(exc)
+    return None
+
+
+def bound(changes: dict[str, float], gflop: float, peak: float) -> dict:
+    """The forward pass's GFLOP/s per plan against the measured fp32 matmul peak: how far
+    from the arithmetic limit each path runs."""
+    return {
+        "forward_gflop_per_image": round(gflop, 3),
+        "matmul_fp32_gflops": peak,
+        "forward_gflops": {name: round(gflop * speed, 1) for name, speed in changes.items()},
+        "fraction_of_matmul_peak": {
+            name: round(gflop * speed / peak, 3) for name, speed in changes.items()
+        },
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -214,15 +277,25 @@ def main() -> int:
     parser.add_argument("--out", default=str(REPO / "benchmarks/results/extract.json"))
     args = parser.parse_args()
     data, work = Path(args.data), Path(args.work)
+    cpu = cpu_record()
+    home = work / "semloc-home"  # the plans are chosen afresh in this run
+    shutil.rmtree(home, ignore_errors=True)
+    os.environ["SEMLOC_HOME"] = str(home)
     if not (data / "manifest.csv").is_file():
         from semloc.data.synthtown import generate
 
         generate("small", data, seed=0)
     ckpt = checkpoint(data, work, args.train_batches)
+    calibrated = calibration(ckpt)
+    print(f"chosen: {calibrated['plan']} ({calibrated['seconds']} s to choose)")
 
+    refused = bf16_refusal()
     results: dict[str, dict] = {}
     reference: dict[str, np.ndarray] = {}
     for name, (precision, optimised) in VARIANTS.items():
+        if precision == "bf16" and refused:
+            results[name] = {"precision": precision, "refused": refused}
+            continue
         out = work / "stores" / name
         seconds = min(
             timed_extract(ckpt, data, out, precision, optimised) for _ in range(args.repeats)
@@ -245,16 +318,23 @@ def main() -> int:
     dim = next(iter(reference.values())).shape[0]
     writes = store_write_ms_per_row(work, len(reference), dim)
     old = results["old"]["images_per_s"]
-    payload = {
-        "benchmark": "extract",
+    speedup = {k: round(v["images_per_s"] / old, 2) for k, v in results.items() if "seconds" in v}
+    chosen_vs_plain = round(changes[calibrated["plan"]] / changes[PLAIN.name], 2)
+    entry = {
+        "cpu": cpu,
         "command": " ".join(["python", *sys.argv]),
-        "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} threads",
-        "model": "mobilenet_v2 + netvlad64, 120x160, rgb, batch 64",
+        "model": f"mobilenet_v2 + netvlad64, {SIZE[0]}x{SIZE[1]}, rgb, batch {BATCH}",
         "images": len(reference),
         "timing": f"best of {args.repeats} full extractions (decode + forward + store)",
+        "calibration": calibrated,
         "variants": results,
-        "speedup_vs_old": {k: round(v["images_per_s"] / old, 2) for k, v in results.items()},
+        "speedup_vs_old": speedup,
+        "targets": {
+            "new_vs_old": speedup["new"],
+            "new_at_least_2x_old": speedup["new"] >= 2,
+            "chosen_forward_vs_plain": chosen_vs_plain,
+            "chosen_never_below_plain": chosen_vs_plain >= 1,
+        },
         "segmentation_images_per_s": segmentation,
         "loader_workers": {
             "images_per_s": workers,
@@ -264,11 +344,15 @@ def main() -> int:
         "store_write_ms_per_row": {**writes, "descriptor_dim": dim},
         "changes": {
             "images_per_s": changes,
-            "timing": f"forward passes only, best of {args.repeats}",
+            "chosen": calibrated["plan"],
+            "timing": f"forward passes only, batches of {BATCH}, best of {args.repeats}",
         },
+        "bound": bound(changes, gflop_per_image(ckpt), cpu["matmul_fp32_gflops"]),
     }
-    write_json_atomic(args.out, payload)
-    print(f"speed-up vs old: {payload['speedup_vs_old']} -> {args.out}")
+    key = write_per_cpu(args.out, "extract", entry)
+    print(
+        f"speed-up vs old: {speedup}, chosen forward {chosen_vs_plain}x plain -> {args.out} [{key}]"
+    )
     return 0
 
 

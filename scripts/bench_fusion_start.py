@@ -21,6 +21,7 @@ import numpy as np
 
 from semloc.data.descriptor_data import ConcatenatedDescriptors
 from semloc.data.table import GeoImageTable
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import exact_search
@@ -58,6 +59,7 @@ def main() -> int:
         print(f"{name}: R@1 {r1:.3f}, Top-1 recall@5 m {t5:.3f}")
     payload = json.loads(args.out.read_text()) if args.out.is_file() else {}
     payload[str(args.run)] = {
+        "cpu": cpu_record(),
         **found,
         "command": " ".join(["python", "scripts/bench_fusion_start.py", *sys.argv[1:]]),
     }

@@ -46,6 +46,7 @@ import numpy as np
 from bench_retrieval import REPO, K, merge_json
 
 from semloc.data.descriptor_store import DescriptorStore, DescriptorStoreWriter, is_complete_store
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import DescriptorIndex, recall_vs_exact
 from semloc.retrieval.search import SearchResult
@@ -355,6 +356,7 @@ def main() -> int:
     options = f"--n {args.n} --queries {args.queries} --noise {args.noise} "
     options += f"--query-noise {args.query_noise} --single {args.single}"
     entry = {
+        "cpu": cpu_record(),
         "command": "flock /tmp/semloc.lock python scripts/bench_index_1m.py "
         f"{options} --variants {' '.join(measured)}",
         "database": database,

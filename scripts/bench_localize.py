@@ -36,6 +36,7 @@ import torch
 from semloc.data.images import load_rgb
 from semloc.data.palette import colorize
 from semloc.data.table import GeoImageTable
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import build_index
 from semloc.zoo.cards import find_card
@@ -168,6 +169,7 @@ def main() -> None:
         }
         print(label, results[label])
     report = {
+        "cpu": cpu_record(),
         "what": "semloc.zoo.Localizer.localize, one query at a time (segment + LD + SD + 2 exact "
         "faiss searches + Eq. 3.6 fusion), demo localizer bundle",
         "bundle": BUNDLE,

@@ -26,6 +26,7 @@ import numpy as np
 from semloc.cli import main as semloc_main
 from semloc.data.datamodule import GeoDataModule
 from semloc.descriptors.baselines import describe_table
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.reporting.tensorboard import logged_scalars
 from semloc.retrieval.metrics import evaluate
@@ -159,6 +160,7 @@ def main() -> int:
     methods["sd_handcrafted_gt"] = summarise(sd.indices, database, queries)
 
     payload = {
+        "cpu": cpu_record(),
         "benchmark": "netvlad_synthtown_small",
         "command": " ".join(["python", *sys.argv]),
         "split": "test",

@@ -39,6 +39,7 @@ from bench_segmentation import REPO, load, per_condition_miou
 from bench_self_training import oracle_table
 
 from semloc.data.table import GeoImageTable
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.pipeline.fit_stages import best_checkpoint, fit
 from semloc.pipeline.stages import table_overrides
@@ -136,6 +137,7 @@ def main() -> int:
         gain = means["student"] - means["teacher"]
         gap = {"gap_closed": round(gain / (means["oracle"] - means["teacher"]), 3)}
     payload[args.name] = {
+        "cpu": cpu_record(),
         **scores,
         "mean_miou": means,
         **gap,

@@ -31,6 +31,7 @@ import sys
 from pathlib import Path
 
 from semloc.cli import main as semloc_main
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,7 +75,10 @@ def main() -> int:
     parser.add_argument("--work", type=Path, default=REPO / "runs" / "bench-real-hybrids")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/real_hybrids.json")
     args = parser.parse_args()
-    record: dict = {"command": "python scripts/bench_real_hybrids.py " + " ".join(sys.argv[1:])}
+    record: dict = {
+        "command": "python scripts/bench_real_hybrids.py " + " ".join(sys.argv[1:]),
+        "cpu": cpu_record(),
+    }
     for name in SETS:
         record[name] = {}
         for rule in RULES:

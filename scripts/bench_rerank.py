@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -37,6 +36,7 @@ from semloc.data.images import load_rgb
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.evaluation.describers import zoo_describers
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
@@ -55,23 +55,7 @@ COMMAND = "OMP_NUM_THREADS=1 flock /tmp/semloc.lock python scripts/bench_rerank.
 
 def cpu() -> dict:
     """The machine the numbers come from."""
-    model = next(
-        (
-            line.split(":", 1)[1].strip()
-            for line in subprocess.run(
-                ["lscpu"], capture_output=True, text=True
-            ).stdout.splitlines()
-            if line.startswith("Model name")
-        ),
-        platform.processor(),
-    )
-    return {
-        "lscpu_model_name": model,
-        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "torch_threads": torch.get_num_threads(),
-        "cores": os.cpu_count(),
-        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
-    }
+    return {**cpu_record(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
 
 
 def images(table: GeoImageTable):

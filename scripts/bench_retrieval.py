@@ -34,6 +34,7 @@ import faiss
 import numpy as np
 import torch
 
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import DescriptorIndex, build_index, recall_vs_exact
 from semloc.retrieval.search import SearchResult, exact_search
@@ -154,6 +155,7 @@ def main() -> int:
     merge_json(
         args.out,
         {
+            "cpu": cpu_record(),
             "benchmark": "retrieval",
             "command": "python scripts/bench_retrieval.py " + " ".join(sys.argv[1:]),
             "database": {"n": args.n, "dim": args.dim, "places": args.places},

@@ -36,6 +36,7 @@ from semloc.data.palette import CAMVID_CLASSES, N_CLASSES, VOID
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.handcrafted import class_ratio_pyramid
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.search import exact_search
@@ -228,7 +229,11 @@ def main() -> int:
         from semloc.data.synthtown import generate
 
         generate("small", data, seed=0)
-    payload: dict = {"benchmark": "segmentation", "command": " ".join(["python", *sys.argv])}
+    payload: dict = {
+        "benchmark": "segmentation",
+        "command": " ".join(["python", *sys.argv]),
+        "cpu": cpu_record(),
+    }
     payload.update(
         synthtown_benchmark(
             data, work / "synthtown", args.teacher_epochs, args.synth_epochs, args.per_traversal

@@ -30,6 +30,7 @@ from bench_segmentation import REPO, fit, load, per_condition_miou
 from bench_self_training import held_out
 
 from semloc.data.readers import read_dataset
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.tasks.segmentation import SegmentationModule
 
@@ -124,6 +125,7 @@ def main() -> int:
     parser.add_argument("--out", default=str(REPO / "benchmarks/results/segmentation.json"))
     args = parser.parse_args()
     record = {
+        "cpu": cpu_record(),
         "command": "python scripts/bench_segmentation_speed.py " + " ".join(sys.argv[1:]),
         "image_size": list(SIZE),
         "batch_size": BATCH,

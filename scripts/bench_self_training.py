@@ -52,6 +52,7 @@ from bench_segmentation import REPO, fit, load, per_condition_miou
 
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.weak import (
     adjust_dataset,
@@ -247,6 +248,7 @@ def write_scores(
     weak = {name: {c: round(v, 4) for c, v in s.items()} for name, s in scores.items()}
     payload["synthtown_weak"] = {"teacher": weak[teacher], **weak}
     payload["self_training"] = {
+        "cpu": cpu_record(),
         "command": " ".join(["python", "scripts/bench_self_training.py", *sys.argv[1:]]),
         "preset": args.preset,
         "teacher_used": teacher,

@@ -45,6 +45,7 @@ import aiohttp
 import numpy as np
 from bench_localize import BUNDLE, REPO, _tiled_map
 
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic, write_with_atomic
 from semloc.retrieval.index import STORE_KEYS
 from semloc.zoo.bundle import write_yaml, writing_bundle
@@ -255,6 +256,7 @@ def main() -> None:
         map_info = _write_tiled_bundle(bundle, args.map_size, args.noise)
         measured = asyncio.run(_bench(args, bundle))
     report = {
+        "cpu": cpu_record(),
         "what": "semloc serve (aiohttp, one localization worker thread) under HTTP load: "
         "POST /localize with the raw bytes of a 160x120 PNG, timed end to end by an aiohttp "
         "client on keep-alive connections; server RSS from /proc/<pid>/status VmRSS",

@@ -30,6 +30,7 @@ from semloc.data.datasets import GeoImageDataset, build_transform
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.descriptors.handcrafted import class_ratio_pyramid_soft
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.list_fusion.rules import fuse, select_w
 from semloc.retrieval.metrics import evaluate
@@ -121,6 +122,7 @@ def main() -> int:
     methods = {name: scores(r.indices[test], q_test, database) for name, r in found.items()}
     methods["hybrid_dl"] = scores(fuse(half(sd, test), half(ld, test), w).indices, q_test, database)
     payload = {
+        "cpu": cpu_record(),
         "benchmark": "sped_real",
         "command": " ".join(["python", *sys.argv]),
         "queries_scored": int(test.sum()),

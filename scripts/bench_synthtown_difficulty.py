@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from semloc.data.synthtown import generate
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.scoring import evaluate_methods
 
@@ -68,6 +69,7 @@ def main() -> int:
     evaluation_s = time.perf_counter() - t0
 
     payload = {
+        "cpu": cpu_record(),
         "benchmark": "synthtown_difficulty",
         "command": " ".join(["python", *sys.argv]),
         "preset": args.preset,

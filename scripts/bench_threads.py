@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,6 +79,7 @@ def main() -> int:
     moved = {name: d for name, d in differences.items() if d != 0}
     weights = {s: max_weight_difference(*(f / s for f in runs.values())) for s in CHECKPOINTED}
     result = {
+        "cpu": cpu_record(),
         "command": "python scripts/bench_threads.py " + " ".join(sys.argv[1:]),
         "config": str(CONFIG.relative_to(REPO)) + " --quick",
         "threads": args.threads,

@@ -1,6 +1,6 @@
 """Training throughput: the thesis's training step against the fast path, in one run.
 
-    python scripts/bench_training.py [--epochs 2] [--work runs/bench-training]
+    python scripts/bench_training.py [--epochs 2] [--work runs/bench-training] [--only NAME...]
 
 Each variant trains LD-VL on SynthTown ``small`` (``configs/netvlad/synthtown_rgb.yaml``:
 MobileNetV2 + NetVLAD 64 at 120x160, trainable from stage5, 4 tuples of 10 negatives a
@@ -18,16 +18,18 @@ step, seed 0) for the same ``--epochs`` with ``semloc fit``, differing only in:
 Tuples/s: training tuples over training seconds (``train/tuples`` / ``train/epoch_s``,
 summed over the epochs: decoding, forward, backward and the mining-cache refreshes;
 validation excluded), and the validation Recall@1/5 of the last epoch. A variant whose
-TensorBoard events exist in ``--work`` is not trained again. ``trainable_step_ms`` times
-one forward+backward+SGD step of the trainable part alone (35 cached prefix outputs, the
-median distinct images of a step) in fp32, channels-last and bf16 autocast.
-Writes benchmarks/results/training.json.
+TensorBoard events exist in ``--work`` is not trained again, so ``--only`` can train the
+variants a few at a time (the JSON is written once all are there). ``trainable_step_ms``
+times one forward+backward+SGD step of the trainable part alone (35 cached prefix
+outputs, the median distinct images of a step) in fp32 and channels-last, and under bf16
+autocast on a CPU with native bf16 (elsewhere bf16 is refused, and the refusal recorded).
+Writes this CPU's entry of benchmarks/results/training.json (keyed by CPU: the other
+CPUs' entries are kept).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -37,7 +39,7 @@ import torch
 import yaml
 
 from semloc.cli import main as semloc_main
-from semloc.io import write_json_atomic
+from semloc.hardware import cpu_record, this_cpu, write_per_cpu
 from semloc.reporting.tensorboard import logged_scalars
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -100,7 +102,7 @@ def summary(run: Path) -> dict[str, float]:
     }
 
 
-def trainable_step_ms(repeats: int = 6) -> dict[str, float]:
+def trainable_step_ms(repeats: int = 6) -> dict[str, float | str]:
     """Median ms of one forward+backward+SGD step of the trainable part (stage5..NetVLAD)
     on :data:`STEP_IMAGES` cached prefix outputs, per memory format and precision."""
     settings = yaml.safe_load(CONFIG.read_text())["model"]["init_args"]
@@ -121,13 +123,19 @@ def trainable_step_ms(repeats: int = 6) -> dict[str, float]:
         loss.backward()
         optimiser.step()
 
-    times = {}
-    for name, layout, bf16 in [
+    times: dict[str, float | str] = {}
+    cases = [
         ("fp32", torch.contiguous_format, False),
         ("fp32_channels_last", torch.channels_last, False),
-        ("bf16", torch.contiguous_format, True),
-        ("bf16_channels_last", torch.channels_last, True),
-    ]:
+    ]
+    if this_cpu().native_bf16:
+        cases += [
+            ("bf16", torch.contiguous_format, True),
+            ("bf16_channels_last", torch.channels_last, True),
+        ]
+    else:
+        times["bf16"] = f"not measured: no native bf16 on {this_cpu().describe()}"
+    for name, layout, bf16 in cases:
         net.to(memory_format=layout)
         inputs = prefix.contiguous(memory_format=layout)
         step(inputs, bf16)  # warm-up
@@ -145,7 +153,14 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=2)
     parser.add_argument("--work", type=Path, default=REPO / "runs" / "bench-training")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks/results/training.json")
+    parser.add_argument("--only", nargs="+", choices=list(VARIANTS), help="train these now")
     args = parser.parse_args()
+    cpu = cpu_record()
+    for name in args.only or VARIANTS:
+        train(name, VARIANTS[name], args.work, args.epochs)
+    if missing := [n for n in VARIANTS if not any((args.work / n).glob("version_0/events.*"))]:
+        print(f"not trained yet: {' '.join(missing)}; nothing written")
+        return 0
     results = {}
     for name, settings in VARIANTS.items():
         results[name] = {**summary(train(name, settings, args.work, args.epochs)), **settings}
@@ -154,12 +169,10 @@ def main() -> int:
     steps = trainable_step_ms()
     print(f"trainable step (ms): {steps}")
     payload = {
-        "benchmark": "training",
+        "cpu": cpu,
         "command": " ".join(["python", *sys.argv]),
         "config": str(CONFIG.relative_to(REPO)),
         "epochs": args.epochs,
-        "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} threads",
         "old": old,
         "new": results["new"],
         "changes": {k: v for k, v in results.items() if k not in ("old", "new")},
@@ -172,8 +185,8 @@ def main() -> int:
             k: round(v["val_recall@1"] - old["val_recall@1"], 4) for k, v in results.items()
         },
     }
-    write_json_atomic(args.out, payload)
-    print(f"speed-up vs old: {payload['speedup_vs_old']} -> {args.out}")
+    key = write_per_cpu(args.out, "training", payload)
+    print(f"speed-up vs old: {payload['speedup_vs_old']} -> {args.out} [{key}]")
     return 0
 
 

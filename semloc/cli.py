@@ -276,6 +276,14 @@ def _cmd_extract(args: argparse.Namespace) -> None:
     from semloc.tasks.extract import extract_store
 
     shard = Shard.parse(args.shard) if args.shard else None
+    if args.precision == "bf16":  # refused before any output where the CPU emulates it
+        import torch
+
+        from semloc.models.inference import check_precision
+
+        check_precision(
+            args.precision, torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        )
     read_checkpoint(Path(args.ckpt), mmap=True)  # a bad checkpoint creates no output folder
     out = claim_output_dir(args.out, STORES_FOLDER)
     stores = extract_store(
@@ -312,7 +320,9 @@ def _add_extract_command(sub) -> None:
         "--precision",
         choices=["fp32", "bf16"],
         default="fp32",
-        help="fp32: the training numbers; bf16: faster, but it moves descriptors",
+        help="fp32: the training numbers; bf16: autocast, only on CUDA or a CPU with native "
+        "bf16 (AMX, AVX512-BF16; refused elsewhere, where it is emulated and far slower); "
+        "it moves descriptors",
     )
     p.add_argument(
         "--num-workers",

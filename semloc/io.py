@@ -25,6 +25,15 @@ from typing import Any
 from semloc.errors import SemlocInputError
 
 NO_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+HOME_ENV = "SEMLOC_HOME"
+
+
+def home_dir() -> Path:
+    """semloc's own cache folder: ``$SEMLOC_HOME``, else ``$XDG_CACHE_HOME/semloc``, else
+    ``~/.cache/semloc`` (zoo bundles, the inference plans measured on this machine)."""
+    if home := os.environ.get(HOME_ENV):
+        return Path(home)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "semloc"
 
 
 def _megabytes(size: int) -> str:

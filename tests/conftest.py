@@ -1,4 +1,5 @@
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,17 @@ def one_line_error(capsys, argv, *needles) -> str:
     for needle in needles:
         assert needle in err, err
     return err
+
+
+@pytest.fixture(scope="session", autouse=True)
+def semloc_home(tmp_path_factory) -> Iterator[Path]:
+    """``$SEMLOC_HOME`` of the session, for every test and the commands they start: the
+    inference plans measured on this machine (and any zoo bundle) go there, never into
+    the user's own cache."""
+    home = tmp_path_factory.mktemp("semloc-home")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SEMLOC_HOME", str(home))
+        yield home
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,15 @@ PACKAGE = Path(__file__).resolve().parents[1] / "semloc"
 
 #: Lowest first. A module may import from its own layer and every layer below it.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("semloc.errors", "semloc.io", "semloc.geo", "semloc.signals", "semloc.verbosity", "semloc"),
+    (
+        "semloc.errors",
+        "semloc.io",
+        "semloc.geo",
+        "semloc.signals",
+        "semloc.verbosity",
+        "semloc.hardware",
+        "semloc",
+    ),
     ("semloc.data",),  # the two data contracts: GeoImageTable, descriptor stores
     ("semloc.models", "semloc.descriptors"),
     ("semloc.retrieval",),
@@ -23,7 +31,17 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("semloc.zoo", "semloc.pipeline", "semloc.evaluation"),
     ("semloc.cli", "semloc.__main__"),
 )
-ROOT_MODULES = {"__init__", "__main__", "cli", "errors", "io", "geo", "signals", "verbosity"}
+ROOT_MODULES = {
+    "__init__",
+    "__main__",
+    "cli",
+    "errors",
+    "io",
+    "geo",
+    "signals",
+    "verbosity",
+    "hardware",
+}
 
 
 def _module_name(path: Path) -> str:

@@ -7,6 +7,7 @@ import torch.nn.functional as F
 from sklearn.decomposition import PCA
 
 from semloc.errors import SemlocInputError
+from semloc.hardware import this_cpu
 from semloc.models import (
     NetVLAD,
     PlaceRecognitionNet,
@@ -16,7 +17,8 @@ from semloc.models import (
     sample_local_features,
     soft_assignment_alpha,
 )
-from semloc.models.inference import evaluation_mode, inference_mode, inference_network
+from semloc.models.inference import evaluation_mode, inference_mode, inference_runner
+from semloc.models.inference_plan import CPU_CANDIDATES, CUDA_PLAN, PLAIN, InferencePlan
 
 
 def _initialised(k: int = 4, dim: int = 8, seed: int = 0) -> NetVLAD:
@@ -201,26 +203,48 @@ def _small_net() -> PlaceRecognitionNet:
     return net.train()
 
 
-def test_the_inference_network_gives_the_fp32_descriptors_and_leaves_the_model_alone():
+def test_every_inference_plan_gives_the_fp32_descriptors_and_leaves_the_model_alone():
     net = _small_net()
     images = torch.rand(40, 3, 64, 80, generator=torch.Generator().manual_seed(1))
     before = {name: p.clone() for name, p in net.state_dict().items()}
     with evaluation_mode(net):
         plain = net(images)
-    fast = inference_network(net)
-    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
-    assert fast.netvlad.assignment.weight.is_contiguous(memory_format=torch.channels_last)
-    with inference_mode(net) as run:
-        folded = run(images)  # 40 images at 64x80: three CPU passes of 18, 18 and 4
-    torch.testing.assert_close(folded, plain, rtol=0, atol=1e-6)
-    assert not torch.equal(folded, plain)  # folding rounds differently: a real other path
+    folded = InferencePlan(channels_last=True, fold_batch_norm=True).network(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert folded.netvlad.assignment.weight.is_contiguous(memory_format=torch.channels_last)
+    for plan in (*CPU_CANDIDATES, CUDA_PLAN):
+        got = inference_runner(net, plan=plan)(images)
+        torch.testing.assert_close(got, plain, rtol=0, atol=1e-6, msg=plan.name)
+        if plan.fold_batch_norm:  # folding rounds differently: a real other path
+            assert not torch.equal(got, plain), plan.name
+    with inference_mode(net) as run:  # the plan chosen for this machine
+        torch.testing.assert_close(run(images), plain, rtol=0, atol=1e-6)
     assert net.training and all(p.is_contiguous() for p in net.parameters())
     assert all(torch.equal(before[n], p) for n, p in net.state_dict().items())
     with inference_mode(net, optimised=False) as run:
         assert torch.equal(run(images), plain)
+    with pytest.raises(SemlocInputError, match=r"precision must be one of fp32\|bf16"):
+        inference_mode(net, precision="fp16").__enter__()  # type: ignore[arg-type]
+
+
+def test_a_plan_cuts_a_batch_into_passes_of_its_pixels_in_its_layout():
+    images = torch.rand(40, 3, 64, 80)
+    passes = InferencePlan(channels_last=True, pixels_per_pass=18 * 64 * 80).passes(images)
+    assert [len(p) for p in passes] == [18, 18, 4]
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in passes)
+    assert [len(p) for p in PLAIN.passes(images)] == [40] and PLAIN.passes(images)[
+        0
+    ].is_contiguous()
+    assert len(InferencePlan(pixels_per_pass=10).passes(images)) == 40  # at least one image
+
+
+@pytest.mark.skipif(not this_cpu().native_bf16, reason="bf16 is refused without native bf16")
+def test_bf16_inference_moves_the_descriptors_a_little():
+    net = _small_net()
+    images = torch.rand(8, 3, 64, 80, generator=torch.Generator().manual_seed(1))
+    with evaluation_mode(net):
+        plain = net(images)
     with inference_mode(net, precision="bf16") as run:
         approximate = run(images)
     assert approximate.dtype == torch.float32 and not torch.equal(approximate, plain)
     assert (approximate * plain).sum(dim=1).min() > 0.99  # both L2-normalised
-    with pytest.raises(SemlocInputError, match=r"precision must be one of fp32\|bf16"):
-        inference_mode(net, precision="fp16").__enter__()  # type: ignore[arg-type]

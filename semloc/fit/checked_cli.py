@@ -27,12 +27,14 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import torch
 from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.cli import LightningCLI
 
 from semloc.callbacks.prediction_writer import DescriptorPredictionWriter
 from semloc.data.datamodule import GeoDataModule
 from semloc.errors import SemlocInputError, check_fields, integer, optional
+from semloc.hardware import require_native_bf16
 
 SUBCOMMANDS = ("fit", "validate", "test", "predict")
 # raise ArgumentError instead of printing the usage and exiting, on every parser
@@ -94,6 +96,7 @@ class CheckedCLI(LightningCLI):
             super().parse_arguments(parser, args)
         except argparse.ArgumentError as exc:
             raise SemlocInputError(argument_problem(str(exc))) from None
+        check_trainer_precision(vars(self.config[self.config["subcommand"]]["trainer"]))
 
     def instantiate_classes(self) -> None:
         try:
@@ -117,6 +120,15 @@ class CheckedCLI(LightningCLI):
         """Print the stores written, one path a line, as ``semloc extract`` does."""
         for store in self.store_writer.stores:
             print(store)
+
+
+def check_trainer_precision(trainer: dict[str, Any]) -> None:
+    """A bf16 ``trainer.precision`` (``bf16-mixed``, ``bf16-true``) for a CPU run is refused
+    where the CPU has no native bf16 (:func:`semloc.hardware.require_native_bf16`)."""
+    precision = str(trainer.get("precision") or "")
+    on_cpu = trainer.get("accelerator") == "cpu" or not torch.cuda.is_available()
+    if "bf16" in precision and on_cpu:
+        require_native_bf16(f"trainer.precision {precision}")
 
 
 def _require_writable(field: str, folder: str | os.PathLike) -> None:

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from typing import Literal
 
 import torch
 from torch import Tensor, nn
-from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from semloc.errors import SemlocInputError
+from semloc.hardware import require_native_bf16
+from semloc.models.inference_plan import CUDA_PLAN, InferencePlan, chosen_plan, precision_context
 
 
 def module_device(module: nn.Module) -> torch.device:
@@ -54,66 +54,43 @@ def evaluation_mode(module: nn.Module) -> Iterator[torch.device]:
 
 Precision = Literal["fp32", "bf16"]
 PRECISIONS: tuple[Precision, ...] = ("fp32", "bf16")
-# Images per CPU forward pass, as pixels: oneDNN's depthwise and 1x1 convolutions run
-# faster on cache-sized batches (MobileNetV2 + NetVLAD at 120x160: 16 images per pass
-# gave 1.27x the images/s of 64, benchmarks/results/extract.json).
-CPU_PIXELS_PER_PASS = 16 * 120 * 160
 
 
-def fold_batch_norms(module: nn.Module) -> nn.Module:
-    """``module`` (in eval mode) with every BatchNorm that directly follows a convolution
-    inside an ``nn.Sequential`` folded into that convolution (in place; the BatchNorm
-    becomes an identity): the same numbers up to float rounding."""
-    for parent in module.modules():
-        if not isinstance(parent, nn.Sequential):
-            continue
-        names = list(parent._modules)
-        for conv_name, norm_name in zip(names, names[1:], strict=False):
-            conv, norm = parent._modules[conv_name], parent._modules[norm_name]
-            if isinstance(conv, nn.Conv2d) and isinstance(norm, nn.BatchNorm2d):
-                parent._modules[conv_name] = fuse_conv_bn_eval(conv, norm)
-                parent._modules[norm_name] = nn.Identity()
-    return module
-
-
-def inference_network(module: nn.Module) -> nn.Module:
-    """A frozen, eval-mode copy of ``module`` laid out for fast inference: BatchNorm folded
-    (:func:`fold_batch_norms`) and 4-D weights channels-last (oneDNN's native layout).
-    ``module`` itself is untouched, so a network being trained never sees this."""
-    network = fold_batch_norms(copy.deepcopy(module).eval())
-    network.requires_grad_(False)
-    return network.to(memory_format=torch.channels_last)
-
-
-def batch_runner(
-    network: nn.Module, precision: Precision = "fp32", optimised: bool = True
-) -> Callable[[Tensor], Tensor]:
-    """``run(batch) -> float32 CPU outputs`` of ``network`` (already in eval mode), without
-    gradients. ``optimised`` feeds 4-D batches channels-last and, on the CPU, in passes of
-    :data:`CPU_PIXELS_PER_PASS`; ``precision="bf16"`` runs under bf16 autocast (faster,
-    but it moves descriptors: an option, never the default)."""
+def check_precision(precision: str, device: torch.device) -> None:
+    """A known precision, and bf16 on the CPU only where it has native bf16
+    (:func:`semloc.hardware.require_native_bf16`: emulated, it is far slower than fp32)."""
     if precision not in PRECISIONS:
         expected = "|".join(PRECISIONS)
         raise SemlocInputError(f"precision must be one of {expected}, got {precision!r}")
-    device = module_device(network)
+    if precision == "bf16" and device.type == "cpu":
+        require_native_bf16()
 
-    def passes(images: Tensor) -> list[Tensor]:
-        if not optimised or images.ndim != 4:
-            return [images]
-        images = images.contiguous(memory_format=torch.channels_last)
-        if device.type != "cpu":
-            return [images]
-        per_pass = max(1, CPU_PIXELS_PER_PASS // (images.shape[-2] * images.shape[-1]))
-        return list(images.split(per_pass))
+
+def inference_runner(
+    module: nn.Module, precision: Precision = "fp32", plan: InferencePlan | None = None
+) -> Callable[[Tensor], Tensor]:
+    """``run(batch) -> float32 CPU outputs`` of ``module`` without gradients, through a
+    frozen eval-mode copy laid out by ``plan``, by default the plan chosen for this
+    machine: on the CPU the fastest of the candidates on the first batch's input shape,
+    never one slower than the plain network (:func:`~semloc.models.inference_plan.chosen_plan`,
+    measured once per machine and model, then cached); on CUDA the BatchNorm-folded
+    channels-last copy. The outputs are the plain network's up to float rounding
+    (``precision="bf16"``, bf16 autocast, moves them: an option, never the default).
+    The copy is made at the first batch; ``module`` itself is left untouched."""
+    device = module_device(module)
+    check_precision(precision, device)
+    state: dict[str, tuple[InferencePlan, nn.Module]] = {}
 
     def run(batch: Tensor) -> Tensor:
-        autocast = (
-            torch.autocast(device.type, dtype=torch.bfloat16)
-            if precision == "bf16"
-            else nullcontext()
-        )
-        with torch.no_grad(), autocast:
-            outputs = [network(images).float().cpu() for images in passes(batch.to(device))]
+        batch = batch.to(device)
+        if not state:
+            chosen = plan or (
+                chosen_plan(module, batch, precision) if device.type == "cpu" else CUDA_PLAN
+            )
+            state["plan"] = chosen, chosen.network(module)
+        chosen, network = state["plan"]
+        with torch.no_grad(), precision_context(device.type, precision):
+            outputs = [network(images).float().cpu() for images in chosen.passes(batch)]
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
 
     return run
@@ -123,16 +100,21 @@ def batch_runner(
 def inference_mode(
     module: nn.Module, precision: Precision = "fp32", optimised: bool = True
 ) -> Iterator[Callable[[Tensor], Tensor]]:
-    """Yields :func:`batch_runner`'s ``run(batch) -> float32 CPU`` for ``module``.
+    """Yields a ``run(batch) -> float32 CPU`` of ``module``.
 
-    ``optimised`` (the default) runs an :func:`inference_network` copy of ``module``:
-    the same fp32 numbers up to float rounding, 3.7x the forward passes per second of
-    the plain module on this CPU (``benchmarks/results/extract.json``).
+    ``optimised`` (the default) is :func:`inference_runner`: the path chosen for this
+    machine, the same fp32 numbers as the plain module up to float rounding.
     ``optimised=False`` runs ``module`` itself in :func:`evaluation_mode`, as a whole
     batch: the reference path.
     """
-    if not optimised:
-        with evaluation_mode(module):
-            yield batch_runner(module, precision, optimised=False)
+    if optimised:
+        yield inference_runner(module, precision)
         return
-    yield batch_runner(inference_network(module), precision)
+    with evaluation_mode(module) as device:
+        check_precision(precision, device)
+
+        def run(batch: Tensor) -> Tensor:
+            with precision_context(device.type, precision):
+                return module(batch.to(device)).float().cpu()
+
+        yield run

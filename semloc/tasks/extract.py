@@ -41,7 +41,7 @@ from semloc.data.table import GeoImageTable
 from semloc.descriptors.shards import SHARD_KEY, Shard
 from semloc.errors import require_file
 from semloc.models.checkpoint import read_checkpoint
-from semloc.models.inference import Precision, batch_runner, inference_mode, inference_network
+from semloc.models.inference import Precision, inference_mode, inference_runner
 from semloc.retrieval.scoring import TableDescriber
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -215,13 +215,13 @@ def extract_store(
         batch_size: images per forward pass.
         image_size: network input (height, width); the training size when None.
         progress: show a progress bar on stderr.
-        precision: ``fp32`` (the training numbers) or ``bf16`` autocast (faster; it moves
-            descriptors, so the store records it and a store of the other precision is
-            recomputed).
-        optimised: run an inference copy of the network (BatchNorm folded, channels-last,
-            cache-sized CPU passes: the same fp32 descriptors up to float rounding, ~3x
-            the images/s on CPU); ``False`` runs the plain network, to measure the
-            difference.
+        precision: ``fp32`` (the training numbers) or ``bf16`` autocast (faster on a CPU
+            with native bf16, refused on one without; it moves descriptors, so the store
+            records it and a store of the other precision is recomputed).
+        optimised: run the inference path chosen for this machine
+            (:func:`~semloc.models.inference.inference_runner`: the same fp32
+            descriptors up to float rounding, never slower than the plain network);
+            ``False`` runs the plain network itself, to measure the difference.
         num_workers: DataLoader workers decoding images, or ``auto`` for this machine
             (:mod:`semloc.data.loading`), whatever the training run used.
         shard: describe only this contiguous slice of each traversal, into
@@ -261,7 +261,7 @@ def checkpoint_describer(checkpoint: str | Path, precision: Precision = "fp32") 
     described by the inference copy of the network."""
     checkpoint = Path(checkpoint)
     require_file(checkpoint, "checkpoint")
-    run = batch_runner(inference_network(_load_module(checkpoint).net), precision)
+    run = inference_runner(_load_module(checkpoint).net, precision)
     # only its image building is used: the rows (and their folder) come with each table
     datamodule = GeoDataModule(root="", **datamodule_settings(checkpoint, None))
 

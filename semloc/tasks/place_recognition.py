@@ -99,8 +99,8 @@ class PlaceRecognitionModule(RetrievalTask):
         channels_last: keep the network and its inputs in channels-last memory format
             (oneDNN's native layout: the same numbers up to float rounding, faster
             steps on the CPU). bf16 is not used for training: the depthwise convolutions
-            of MobileNetV2's trainable stages run 13x slower in bf16 here
-            (docs/training.md).
+            of MobileNetV2's trainable stages ran 13x slower in bf16 even on a CPU with
+            AMX (docs/training.md).
         centroids_cache: file where k-means centroids are cached between runs.
         centroid_images, centroid_features_per_image: k-means sample (500 × 100).
         allow_uninitialised: train from random centroids (normally refused).

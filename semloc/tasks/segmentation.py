@@ -139,7 +139,8 @@ class SegmentationModule(RetrievalTask):
             12/24/36, which at 120x160 sample only padding.
         channels_last: run the network in channels-last memory format, faster on CPU for
             both encoders (``benchmarks/results/segmentation.json``, ``step_configs``;
-            bf16 is the trainer's ``precision: bf16-mixed``, faster for ResNet-18 only).
+            bf16 is the trainer's ``precision: bf16-mixed``, faster for ResNet-18 only, on a
+            CPU with native bf16: refused on one without).
     """
 
     class_weights: Tensor | None  # a (non-persistent) buffer

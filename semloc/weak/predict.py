@@ -46,7 +46,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.errors import FINITE_POSITIVE, SemlocInputError, list_of, require_file
 from semloc.io import write_text_atomic
-from semloc.models.inference import batch_runner, inference_network
+from semloc.models.inference import inference_runner
 from semloc.weak._common import (
     output_keys,
     prepare_output,
@@ -79,10 +79,10 @@ def load_segmentation_model(checkpoint: str | Path) -> SegmentationFn:
     require_file(checkpoint, "checkpoint")
     module = SegmentationModule.load_from_checkpoint(checkpoint, map_location="cpu")
     module.to(torch.device("cuda" if torch.cuda.is_available() else "cpu"))
-    # the inference copy (BatchNorm folded, channels-last): predict_probs' numbers up to
-    # float rounding, 1.67x the images/s of DeepLabV3+ (MobileNetV2, 120x160) on this CPU
-    # (benchmarks/results/extract.json)
-    run = batch_runner(inference_network(module.net))
+    # the inference path chosen for this machine: predict_probs' numbers up to float
+    # rounding; DeepLabV3+ (MobileNetV2, 120x160) gained 1.2-1.5x from the folded copy on
+    # the CPUs of benchmarks/results/extract.json
+    run = inference_runner(module.net)
     return lambda images: run(images.float()).softmax(dim=1)
 
 

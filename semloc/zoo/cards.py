@@ -40,10 +40,10 @@ from pathlib import Path
 from typing import Any
 
 from semloc.errors import SemlocInputError
-from semloc.io import atomic_dir
+from semloc.io import HOME_ENV, atomic_dir, home_dir
 from semloc.zoo.bundle import SUMS_FILE, bundle_digest, bundle_size, read_yaml, verify_bundle
 
-ZOO_ENV, HOME_ENV = "SEMLOC_ZOO", "SEMLOC_HOME"
+ZOO_ENV = "SEMLOC_ZOO"
 CARDS_DIR = Path(__file__).resolve().parent / "model_cards"
 """The packaged cards: the default cards folder, and where the build scripts write cards."""
 REPO_ZOO = Path(__file__).resolve().parents[2] / "zoo"
@@ -66,14 +66,6 @@ _DOWNLOAD_CHUNK = 1 << 20
 def zoo_dir(zoo: str | os.PathLike | None = None) -> Path:
     """The folder of the cards: ``zoo``, else ``$SEMLOC_ZOO``, else :data:`CARDS_DIR`."""
     return Path(zoo or os.environ.get(ZOO_ENV) or CARDS_DIR)
-
-
-def home_dir() -> Path:
-    """semloc's own cache folder: ``$SEMLOC_HOME``, else ``$XDG_CACHE_HOME/semloc``, else
-    ``~/.cache/semloc``. Bundles go in its ``zoo/<card name>/``."""
-    if home := os.environ.get(HOME_ENV):
-        return Path(home)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "semloc"
 
 
 def bundle_fields(bundle: Path, weights_format: str) -> dict[str, Any]:

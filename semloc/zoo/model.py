@@ -40,7 +40,7 @@ from semloc.errors import (
     one_of,
     optional,
 )
-from semloc.models.inference import batch_runner, inference_network
+from semloc.models.inference import inference_runner
 from semloc.models.netvlad import MAX_CLUSTERS
 from semloc.models.segmentation import OUTPUT_STRIDES
 from semloc.zoo.architectures import ARCHITECTURES, build_network
@@ -154,15 +154,15 @@ class ZooModel(nn.Module):
         return image_batch(inputs, self.image_size, self.modality)
 
     def run(self, batch: Tensor) -> Tensor:
-        """The network's float32 CPU outputs for a prepared batch, through an
-        :func:`~semloc.models.inference.inference_network` copy (BatchNorm folded,
-        channels-last: the same numbers up to float rounding, several times faster on
-        CPU). The copy is built on first use and again whenever a weight is changed in
+        """The network's float32 CPU outputs for a prepared batch, through the inference
+        path chosen for this machine (:func:`~semloc.models.inference.inference_runner`:
+        the same numbers up to float rounding, never slower than the plain network).
+        The copy is built on first use and again whenever a weight is changed in
         place or replaced (its storage and version counter are the key), so it never
         answers with stale weights."""
         key = tuple((p.data_ptr(), p._version) for p in self.net.parameters())
         if self._inference is None or self._inference[0] != key:
-            self._inference = key, batch_runner(inference_network(self.net))
+            self._inference = key, inference_runner(self.net)
         return self._inference[1](batch)
 
     def describe(self, inputs: ImageInput) -> Tensor:
