@@ -40,6 +40,7 @@ import yaml
 
 from semloc.cli import main as semloc_main
 from semloc.hardware import cpu_record, this_cpu, write_per_cpu
+from semloc.models.inference_plan import chosen_plan
 from semloc.reporting.tensorboard import logged_scalars
 from semloc.tasks.place_recognition import PlaceRecognitionModule
 
@@ -102,14 +103,25 @@ def summary(run: Path) -> dict[str, float]:
     }
 
 
+def config_module() -> PlaceRecognitionModule:
+    """The config's network (contiguous, NetVLAD not initialised)."""
+    settings = yaml.safe_load(CONFIG.read_text())["model"]["init_args"]
+    keep = ("backbone", "pretrained", "trainable_from", "num_clusters")
+    return PlaceRecognitionModule(
+        **{k: settings[k] for k in keep}, allow_uninitialised=True, channels_last=False
+    )
+
+
+def choose_mining_plan() -> str:
+    """The inference plan of the mining cache and validation, chosen (and cached for this
+    machine) before any variant is timed, so that none pays the one-off calibration."""
+    return chosen_plan(config_module().net, torch.rand(1, 3, 120, 160), "fp32").name
+
+
 def trainable_step_ms(repeats: int = 6) -> dict[str, float | str]:
     """Median ms of one forward+backward+SGD step of the trainable part (stage5..NetVLAD)
     on :data:`STEP_IMAGES` cached prefix outputs, per memory format and precision."""
-    settings = yaml.safe_load(CONFIG.read_text())["model"]["init_args"]
-    keep = ("backbone", "pretrained", "trainable_from", "num_clusters")
-    module = PlaceRecognitionModule(
-        **{k: settings[k] for k in keep}, allow_uninitialised=True, channels_last=False
-    )
+    module = config_module()
     net, backbone = module.net.train(), module.net.backbone
     with torch.no_grad():
         prefix = backbone.frozen_prefix(torch.rand(STEP_IMAGES, 3, 120, 160))
@@ -156,6 +168,7 @@ def main() -> int:
     parser.add_argument("--only", nargs="+", choices=list(VARIANTS), help="train these now")
     args = parser.parse_args()
     cpu = cpu_record()
+    print(f"mining and validation run: {choose_mining_plan()}")
     for name in args.only or VARIANTS:
         train(name, VARIANTS[name], args.work, args.epochs)
     if missing := [n for n in VARIANTS if not any((args.work / n).glob("version_0/events.*"))]:

@@ -85,8 +85,13 @@ def test_the_choice_is_measured_once_per_machine_and_cached(monkeypatch, tmp_pat
 
 def test_a_corrupt_cache_is_ignored_with_a_warning_and_rewritten(monkeypatch, tmp_path, caplog):
     monkeypatch.setenv("SEMLOC_HOME", str(tmp_path))
-    garbage = ("{not json", json.dumps({"plans": {"k": {"plan": {"layout": 1}}}}))
-    for text, width in zip(garbage, (20, 24), strict=True):  # a new key each time
+    wrong = {"channels_last": "yes", "fold_batch_norm": True, "pixels_per_pass": None}
+    garbage = (
+        "{not json",
+        json.dumps({"plans": {"k": {"plan": {"layout": 1}}}}),
+        json.dumps({"plans": {"k": {"plan": wrong}}}),
+    )
+    for text, width in zip(garbage, (20, 24, 28), strict=True):  # a new key each time
         cache_path().write_text(text)
         with caplog.at_level(logging.WARNING, logger="semloc.models.inference_plan"):
             chosen_plan(_net(), torch.rand(2, 3, 16, width), "fp32")

@@ -34,6 +34,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from semloc.errors import SemlocInputError
 from semloc.hardware import this_cpu
 from semloc.io import home_dir, write_json_atomic
 
@@ -194,17 +195,31 @@ def cache_path() -> Path:
     return home_dir() / CACHE_FILE
 
 
+def plan_of(entry: Mapping) -> InferencePlan:
+    """The plan of a cache entry (``{"plan": {field: value}}``); ``ValueError`` unless every
+    field is there with its type."""
+    fields = entry["plan"]
+    plan = InferencePlan(**fields)
+    pixels = plan.pixels_per_pass
+    if not (
+        isinstance(plan.channels_last, bool)
+        and isinstance(plan.fold_batch_norm, bool)
+        and (pixels is None or (type(pixels) is int and pixels > 0))
+    ):
+        raise ValueError(f"not a plan: {fields}")
+    return plan
+
+
 def read_cache(path: Path) -> dict[str, dict]:
     """The cached choices ``{key: entry}``; an unreadable or malformed file is ignored
     with a warning (the choices are measured again and the file rewritten)."""
     if not path.is_file():
         return {}
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        plans = data["plans"]
+        plans = dict(json.loads(path.read_text(encoding="utf-8"))["plans"])
         for entry in plans.values():
-            InferencePlan(**entry["plan"])
-        return dict(plans)
+            plan_of(entry)
+        return plans
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
         log.warning("%s: unreadable inference-plan cache (%s); measuring again", path, exc)
         return {}
@@ -212,13 +227,15 @@ def read_cache(path: Path) -> dict[str, dict]:
 
 def chosen_plan(module: nn.Module, sample: Tensor, precision: str) -> InferencePlan:
     """The plan ``module`` runs inputs shaped like ``sample`` with on the CPU: cached, or
-    calibrated now (a few seconds at most) and cached."""
+    calibrated now (a few seconds at most) and cached; plain for an empty ``sample``."""
+    if not len(sample):
+        return PLAIN
     path, key = cache_path(), plan_key(module, sample, precision)
     if (path, key) in _PLANS:
         return _PLANS[path, key]
     cached = read_cache(path)
     if key in cached:
-        plan = InferencePlan(**cached[key]["plan"])
+        plan = plan_of(cached[key])
     else:
         seconds = calibrate(module, sample, precision)
         plan = fastest(seconds)
@@ -229,7 +246,7 @@ def chosen_plan(module: nn.Module, sample: Tensor, precision: str) -> InferenceP
         }
         try:
             write_json_atomic(path, {"plans": cached})
-        except OSError as exc:  # a read-only home: measured again in the next process
-            log.warning("%s: inference-plan cache not written (%s)", path, exc)
+        except (OSError, SemlocInputError) as exc:  # a read-only or full home
+            log.warning("%s: inference-plan cache not written (%s); measured again", path, exc)
     _PLANS[path, key] = plan
     return plan
