@@ -19,7 +19,8 @@ Tuples/s: training tuples over training seconds (``train/tuples`` / ``train/epoc
 summed over the epochs: decoding, forward, backward and the mining-cache refreshes;
 validation excluded), and the validation Recall@1/5 of the last epoch. A variant whose
 TensorBoard events exist in ``--work`` is not trained again, so ``--only`` can train the
-variants a few at a time (the JSON is written once all are there). ``trainable_step_ms``
+variants a few at a time (the JSON is written once ``old`` and ``new`` are there; the
+variants not trained yet are listed as ``not_measured``). ``trainable_step_ms``
 times one forward+backward+SGD step of the trainable part alone (35 cached prefix
 outputs, the median distinct images of a step) in fp32 and channels-last, and under bf16
 autocast on a CPU with native bf16 (elsewhere bf16 is refused, and the refusal recorded).
@@ -171,12 +172,14 @@ def main() -> int:
     print(f"mining and validation run: {choose_mining_plan()}")
     for name in args.only or VARIANTS:
         train(name, VARIANTS[name], args.work, args.epochs)
-    if missing := [n for n in VARIANTS if not any((args.work / n).glob("version_0/events.*"))]:
-        print(f"not trained yet: {' '.join(missing)}; nothing written")
+    trained = [n for n in VARIANTS if any((args.work / n).glob("version_0/events.*"))]
+    if not {"old", "new"} <= set(trained):
+        print(f"old and new are needed; trained so far: {' '.join(trained)}; nothing written")
         return 0
     results = {}
-    for name, settings in VARIANTS.items():
-        results[name] = {**summary(train(name, settings, args.work, args.epochs)), **settings}
+    for name in trained:
+        results[name] = {**summary(train(name, VARIANTS[name], args.work, args.epochs))}
+        results[name].update(VARIANTS[name])
         print(f"{name:<14} {results[name]}")
     old = results["old"]
     steps = trainable_step_ms()
@@ -189,6 +192,7 @@ def main() -> int:
         "old": old,
         "new": results["new"],
         "changes": {k: v for k, v in results.items() if k not in ("old", "new")},
+        "not_measured": [n for n in VARIANTS if n not in results],
         "skipped_tuples": results["new"]["skipped_tuples"],
         "trainable_step_ms": steps,
         "speedup_vs_old": {
