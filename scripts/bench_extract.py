@@ -18,7 +18,8 @@ Beside the speed:
 - Recall@1/5/10 on the test split (all query conditions against the overcast
   reference), so a faster variant that moves the ranking shows by how much;
 - ``calibration``: the plan chosen, what choosing it took, and the timings it was chosen
-  from (a fresh ``$SEMLOC_HOME`` in ``--work``, so this run measures it);
+  from (a fresh ``$SEMLOC_HOME`` in ``--work``, so this run measures it; 0 s when the
+  checkpoint's fit of this run already chose it, as its mining cache runs the same network);
 - ``changes``: forward passes alone (no decoding, no store), every candidate plan on
   batches of 64, so each change's share shows, with the chosen plan against plain;
   ``bound``: the forward pass's GFLOP/s against the CPU's measured fp32 matmul peak;

@@ -44,8 +44,12 @@ CACHE_FILE = "inference_plans.json"
 # a candidate must beat the plain network by this fraction of its time to be chosen:
 # calibration timings on a busy machine move by a few percent
 MARGIN = 0.05
-CALIBRATION_IMAGES = 32  # images per calibration pass, fewer when one image is slow
-CALIBRATION_PASS_S = 0.3  # at most about this long per pass (at least 2 images)
+# images per calibration pass: the first batch's, at least 32, at most 128, and fewer when
+# a pass would take over CALIBRATION_PASS_S (at least 2): how many images go through at
+# once decides which plan is fastest (on the AVX2 CPU, 16-image passes won on batches of
+# 64 and tied with whole batches on batches of 32)
+CALIBRATION_IMAGES = (32, 128)
+CALIBRATION_PASS_S = 1.0
 CALIBRATION_ROUNDS = 2  # timed passes of every candidate, interleaved; the best counts
 # images of 120x160 per pass: 16 ran oneDNN's depthwise and 1x1 convolutions fastest on
 # the AMX CPU, 4 the folded network on the AVX2 one (benchmarks/results/extract.json)
@@ -143,8 +147,8 @@ def calibrate(
     precision: str = "fp32",
     candidates: Sequence[InferencePlan] = CPU_CANDIDATES,
 ) -> dict[InferencePlan, float]:
-    """Seconds of one CPU pass over a calibration batch (``sample``'s images, repeated up
-    to :data:`CALIBRATION_IMAGES`) for each candidate, best of :data:`CALIBRATION_ROUNDS`
+    """Seconds of one CPU pass over a calibration batch (``sample``'s images, repeated to
+    :data:`CALIBRATION_IMAGES`) for each candidate, best of :data:`CALIBRATION_ROUNDS`
     rounds that interleave the candidates, after a warm-up pass of each (oneDNN builds
     its kernels on the first)."""
     networks = {plan: plan.network(module) for plan in candidates}
@@ -159,7 +163,9 @@ def calibrate(
     with torch.no_grad(), precision_context("cpu", precision):
         timed(PLAIN, sample[:1])  # warm-up
         one = timed(PLAIN, sample[:1])
-        count = min(CALIBRATION_IMAGES, max(2, int(CALIBRATION_PASS_S / max(one, 1e-6))))
+        least, most = CALIBRATION_IMAGES
+        count = min(max(len(sample), least), most, int(CALIBRATION_PASS_S / max(one, 1e-6)))
+        count = max(2, count)
         images = sample[torch.arange(count) % len(sample)]
         for plan in candidates:
             timed(plan, images)  # warm-up
