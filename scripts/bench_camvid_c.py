@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_rerank import cpu
 
 from semloc.data.camvid_c import CONDITIONS, MANIFEST, build_camvid_c
 from semloc.data.readers import read_dataset
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.zoo.card_metrics import segmentation_iou
 from semloc.zoo.model import SegmentationModel, load
@@ -46,7 +46,9 @@ def main() -> None:
         build_camvid_c(args.camvid, args.work)
     results = json.loads(RESULTS.read_text())
     entry = results.setdefault("camvid_c", {})
-    entry.update({"command": COMMAND, "cpu": cpu(), "conditions": list(CONDITIONS), "seed": 0})
+    entry.update(
+        {"command": COMMAND, "cpu": cpu_record(), "conditions": list(CONDITIONS), "seed": 0}
+    )
     for name in args.models:
         model = load(name)
         if not isinstance(model, SegmentationModel):

@@ -17,10 +17,11 @@ import argparse
 import time
 from pathlib import Path
 
-from bench_rerank import cpu, recall
+from bench_rerank import recall
 
 from semloc.data.readers import read_dataset
 from semloc.evaluation.describers import zoo_describers
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import build_index
 
@@ -49,7 +50,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "vpr")
     parser.add_argument("--datasets", nargs="+", default=["sped", "corridor"])
     args = parser.parse_args()
-    results = {"command": COMMAND, "cpu": cpu(), "model": args.model, "sets": {}}
+    results = {"command": COMMAND, "cpu": cpu_record(), "model": args.model, "sets": {}}
     for name in args.datasets:
         results["sets"][name] = {}
         for size in SIZES:

@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_rerank import cpu
 
 from semloc.data.datamodule import GeoDataModule
 from semloc.data.synthtown import generate
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic
 from semloc.retrieval.metrics import evaluate
 from semloc.retrieval.rerank.options import RerankOptions
@@ -102,7 +102,12 @@ def main() -> None:
     database = reranked.table
     paths = [Path(queries.resolve(p)) for p in queries.paths()]
     picked = paths[:: max(1, len(paths) // args.latency_queries)][: args.latency_queries]
-    record = {"command": COMMAND, "cpu": cpu(), "queries": len(queries), "map": len(database)}
+    record = {
+        "command": COMMAND,
+        "cpu": cpu_record(),
+        "queries": len(queries),
+        "map": len(database),
+    }
     record["options"] = {"matcher": args.matcher, "k": args.k, "size": list(args.size)}
     record["export_with_rerank_s"] = round(export_s, 1)
     by_inliers = Localizer.load(out)  # the same bundle, re-ranking by the inlier count alone
