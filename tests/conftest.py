@@ -29,10 +29,14 @@ def one_line_error(capsys, argv, *needles) -> str:
 def semloc_home(tmp_path_factory) -> Iterator[Path]:
     """``$SEMLOC_HOME`` of the session, for every test and the commands they start: the
     inference plans measured on this machine (and any zoo bundle) go there, never into
-    the user's own cache."""
+    the user's own cache. The tests run the plain inference path
+    (``SEMLOC_INFERENCE_PLAN=plain``): every candidate gives its numbers up to rounding
+    (tests/test_netvlad.py), and the calibration, tested in tests/test_inference_plan.py,
+    would otherwise be paid again by every model and input size of a fresh session."""
     home = tmp_path_factory.mktemp("semloc-home")
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("SEMLOC_HOME", str(home))
+        patch.setenv("SEMLOC_INFERENCE_PLAN", "plain")
         yield home
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch import nn
 
+from semloc.errors import SemlocInputError
 from semloc.models.inference import inference_runner
 from semloc.models.inference_plan import (
     CPU_CANDIDATES,
@@ -63,6 +64,7 @@ def test_calibration_times_every_candidate_and_leaves_the_network_alone():
 
 def test_the_choice_is_measured_once_per_machine_and_cached(monkeypatch, tmp_path):
     monkeypatch.setenv("SEMLOC_HOME", str(tmp_path))
+    monkeypatch.setenv("SEMLOC_INFERENCE_PLAN", "auto")  # the suite's default is plain
     net, images = _net(), torch.rand(4, 3, 16, 20)
     plan = chosen_plan(net, images, "fp32")
     cached = json.loads(cache_path().read_text())["plans"]
@@ -85,6 +87,7 @@ def test_the_choice_is_measured_once_per_machine_and_cached(monkeypatch, tmp_pat
 
 def test_a_corrupt_cache_is_ignored_with_a_warning_and_rewritten(monkeypatch, tmp_path, caplog):
     monkeypatch.setenv("SEMLOC_HOME", str(tmp_path))
+    monkeypatch.setenv("SEMLOC_INFERENCE_PLAN", "auto")
     wrong = {"channels_last": "yes", "fold_batch_norm": True, "pixels_per_pass": None}
     garbage = (
         "{not json",
@@ -99,3 +102,13 @@ def test_a_corrupt_cache_is_ignored_with_a_warning_and_rewritten(monkeypatch, tm
         plans = json.loads(cache_path().read_text())["plans"]
         assert len(plans) == 1 and "k" not in plans
         caplog.clear()
+
+
+def test_the_plain_setting_skips_calibration_and_a_bad_one_is_one_line(monkeypatch, tmp_path):
+    monkeypatch.setenv("SEMLOC_HOME", str(tmp_path))
+    monkeypatch.setenv("SEMLOC_INFERENCE_PLAN", "plain")
+    assert chosen_plan(_net(), torch.rand(2, 3, 16, 24), "fp32") == PLAIN
+    assert not (tmp_path / "inference_plans.json").exists()  # nothing was measured
+    monkeypatch.setenv("SEMLOC_INFERENCE_PLAN", "fast")
+    with pytest.raises(SemlocInputError, match="SEMLOC_INFERENCE_PLAN: auto or plain"):
+        chosen_plan(_net(), torch.rand(2, 3, 16, 24), "fp32")

@@ -7,7 +7,8 @@ import pytest
 
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
-from semloc.retrieval.keypoints import KeypointIndex, extract_keypoints, keypoint_search
+from semloc.retrieval.keypoint_detection import extract_keypoints
+from semloc.retrieval.keypoints import KeypointIndex, keypoint_search
 from semloc.retrieval.metrics import evaluate, positives_from_table
 
 SHAPE = (120, 160)

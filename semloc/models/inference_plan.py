@@ -24,6 +24,7 @@ import copy
 import hashlib
 import json
 import logging
+import os
 import time
 from collections.abc import Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
@@ -41,6 +42,8 @@ from semloc.io import home_dir, write_json_atomic
 log = logging.getLogger(__name__)
 
 CACHE_FILE = "inference_plans.json"
+PLAN_VARIABLE = "SEMLOC_INFERENCE_PLAN"
+"""``auto`` (the default: calibrated once per machine and model) or ``plain``."""
 # a candidate must beat the plain network by this fraction of its time to be chosen:
 # calibration timings on a busy machine move by a few percent
 MARGIN = 0.05
@@ -233,8 +236,13 @@ def read_cache(path: Path) -> dict[str, dict]:
 
 def chosen_plan(module: nn.Module, sample: Tensor, precision: str) -> InferencePlan:
     """The plan ``module`` runs inputs shaped like ``sample`` with on the CPU: cached, or
-    calibrated now (a few seconds at most) and cached; plain for an empty ``sample``."""
-    if not len(sample):
+    calibrated now (a few seconds at most) and cached; plain for an empty ``sample``, and
+    always when ``$SEMLOC_INFERENCE_PLAN`` is ``plain`` (no calibration: a one-shot command
+    on a machine it will not run on again, or a test suite; :data:`PLAN_VARIABLE`)."""
+    setting = os.environ.get(PLAN_VARIABLE, "auto")
+    if setting not in ("auto", "plain"):
+        raise SemlocInputError(f"${PLAN_VARIABLE}: auto or plain, got {setting!r}")
+    if not len(sample) or setting == "plain":
         return PLAIN
     path, key = cache_path(), plan_key(module, sample, precision)
     if (path, key) in _PLANS:

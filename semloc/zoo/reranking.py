@@ -24,7 +24,6 @@ import numpy as np
 
 from semloc.data.feature_store import FeatureStore
 from semloc.errors import SemlocInputError
-from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
 from semloc.retrieval.rerank.map_features import build_map_features, open_map_features
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
@@ -130,7 +129,9 @@ class BundleReranker:
         """The mixed rule with ``w`` fitted on validation queries (their fused lists
         ``result`` and photographs): :func:`~semloc.retrieval.rerank.rules.fit_w`, the
         ``w`` with the best validation Recall@1; and its record for ``localizer.yaml``."""
-        counts, _ = self.inliers(result, photos)
+        from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
+
+        counts, _ = self.inliers(result, photos)  # (metrics reads tables: pandas, not online)
         hits = is_positive_matrix(result.indices, positives_from_table(queries, database))
         w, recall = fit_w(result, counts, hits, np.ones(len(counts), dtype=bool))
         record = {

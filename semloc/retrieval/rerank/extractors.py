@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from semloc.errors import SemlocInputError
-from semloc.retrieval.keypoints import DESCRIPTOR_DIM, Method, detect_keypoints
+from semloc.retrieval.keypoint_detection import DESCRIPTOR_DIM, Method, detect_keypoints
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ import numpy as np
 
 from semloc.data.feature_store import FeatureStore
 from semloc.errors import SemlocInputError
-from semloc.retrieval.keypoints import Method
+from semloc.retrieval.keypoint_detection import Method
 from semloc.retrieval.rerank.extractors import Extractor, LocalFeatures, OpenCVExtractor
 from semloc.retrieval.rerank.geometry import inlier_mask
 from semloc.retrieval.rerank.map_features import open_map_features
