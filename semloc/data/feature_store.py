@@ -18,6 +18,13 @@ The ``.npy`` is checked against the sidecar's sha256 when opened (a changed or t
 file is one line naming it), since a flipped byte in a keypoint would otherwise quietly
 move a match. The writer streams rows to a temporary file, so RAM holds one image's
 features at a time, and renames the finished files into place, the sidecar last.
+
+Semantic re-ranking adds the semantic class of every keypoint beside the store, as two
+more files (:func:`write_keypoint_classes`): ``<name>.classes.npy``, ``(total keypoints,)``
+uint8 class ids in the store's row order, and ``<name>.classes.json``, its sidecar
+(``source``: what labelled the images, ``features_sha256``: the sha256 of the store's
+``.npy`` it belongs to, ``count``, ``sha256`` of the ``.classes.npy``). A store without
+them still serves plain re-ranking; classes of another store or source are refused.
 """
 
 from __future__ import annotations
@@ -36,11 +43,19 @@ from numpy.lib import format as npy_format
 from semloc import __version__
 from semloc.data.descriptor_store import store_files
 from semloc.errors import SemlocInputError
-from semloc.io import read_json_sidecar, sha256_file, space_checked, write_json_atomic
+from semloc.io import (
+    read_json_sidecar,
+    sha256_file,
+    space_checked,
+    write_json_atomic,
+    write_with_atomic,
+)
 
 DTYPE = np.dtype("<f2")
 SIDECAR_KEYS = ("extractor", "paths", "counts", "dim", "count", "sha256", "created_with")
 """Keys every sidecar holds."""
+CLASSES_KEYS = ("source", "features_sha256", "count", "sha256", "created_with")
+"""Keys every keypoint-classes sidecar holds."""
 
 
 class FeatureStoreWriter:
@@ -188,3 +203,60 @@ class FeatureStore:
         """``(points (n, 2) float32, descriptors (n, dim) float16)`` of image row ``image``."""
         rows = self.rows[self.offsets[image] : self.offsets[image + 1]]
         return rows[:, :2].astype(np.float32), rows[:, 2:]
+
+
+def classes_files(store: FeatureStore) -> tuple[Path, Path]:
+    """``(<name>.classes.npy, <name>.classes.json)`` of ``store``."""
+    return store_files(f"{store.path.with_suffix('')}.classes")
+
+
+def write_keypoint_classes(
+    store: FeatureStore, classes: np.ndarray, source: dict[str, Any]
+) -> None:
+    """Store ``classes`` (one uint8 class id per keypoint of ``store``, in row order) beside
+    it, labelled as made by ``source`` (JSON data: the segmenter, or ground truth); the
+    ``.npy`` first, the sidecar last, each atomically."""
+    classes = np.asarray(classes)
+    npy_path, json_path = classes_files(store)
+    if classes.shape != (store.meta["count"],) or not np.issubdtype(classes.dtype, np.integer):
+        raise SemlocInputError(
+            f"{npy_path}: expected ({store.meta['count']},) integer class ids, got "
+            f"{classes.dtype} {classes.shape}"
+        )
+    json_path.unlink(missing_ok=True)
+    write_with_atomic(npy_path, lambda tmp: np.save(tmp, classes.astype(np.uint8)))
+    meta = {
+        "source": source,
+        "features_sha256": store.meta["sha256"],
+        "count": int(store.meta["count"]),
+        "sha256": sha256_file(npy_path),
+        "created_with": __version__,
+    }
+    write_json_atomic(json_path, meta)
+
+
+def read_keypoint_classes(
+    store: FeatureStore, source: dict[str, Any] | None = None
+) -> np.ndarray | None:
+    """The ``(total keypoints,)`` uint8 class ids stored beside ``store`` (memory-mapped),
+    or None when it has none. One line naming the file for classes of another store (its
+    features changed since), of another ``source`` than the one given, a count that is not
+    the store's, or a ``.classes.npy`` whose sha256 is not its sidecar's."""
+    npy_path, json_path = classes_files(store)
+    if not json_path.is_file():
+        return None
+    meta = read_json_sidecar(json_path, "keypoint-classes sidecar", CLASSES_KEYS)
+    if meta["features_sha256"] != store.meta["sha256"] or meta["count"] != store.meta["count"]:
+        raise SemlocInputError(f"{json_path}: classes of other features than {store.path.name}")
+    if source is not None and meta["source"] != source:
+        raise SemlocInputError(
+            f"{json_path}: classes labelled by {meta['source']}, expected {source}"
+        )
+    if not npy_path.is_file() or sha256_file(npy_path) != meta["sha256"]:
+        raise SemlocInputError(
+            f"{npy_path}: missing, or sha256 differs from {json_path.name} (changed file)"
+        )
+    classes = np.load(npy_path, mmap_mode="r")
+    if classes.dtype != np.uint8 or classes.shape != (meta["count"],):
+        raise SemlocInputError(f"{npy_path}: {classes.dtype} {classes.shape}, expected uint8")
+    return classes

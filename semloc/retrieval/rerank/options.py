@@ -10,6 +10,7 @@ MATCHERS = ("sift", "orb", "lightglue")
 LIGHTGLUE_FEATURES = ("aliked", "disk")
 GEOMETRIES = ("homography", "fundamental")
 RULES = ("inliers", "mixed")
+SEMANTIC_MODES = ("none", "filter", "static", "fitted")
 MAX_KEYPOINTS = (8, 8192)
 
 
@@ -28,7 +29,9 @@ class RerankOptions:
       matrix, with an inlier ``threshold`` in pixels of the matching image;
     - ``rule``: a candidate's score, ``inliers`` (the count) or ``mixed`` (inliers and
       the global similarity, weighted by ``w``: given, or None to fit it on
-      validation queries, :func:`semloc.retrieval.rerank.rules.fit_w`).
+      validation queries, :func:`semloc.retrieval.rerank.rules.fit_w`);
+    - ``semantic``: ``none`` (plain), or how the endpoints' classes weigh a match
+      (:mod:`semloc.retrieval.rerank.semantic`): ``filter``, ``static`` or ``fitted``.
     """
 
     matcher: str = "sift"
@@ -41,6 +44,7 @@ class RerankOptions:
     w: float | None = None
     ratio: float = 0.8
     features: str = "aliked"
+    semantic: str = "none"
 
     def check(self) -> RerankOptions:
         """Raise a one-line :class:`~semloc.errors.SemlocInputError` naming the first bad
@@ -56,6 +60,7 @@ class RerankOptions:
             "w": optional(number(0.0, 1.0)),
             "ratio": number(0.1, 1.0),
             "features": one_of(*LIGHTGLUE_FEATURES),
+            "semantic": one_of(*SEMANTIC_MODES),
         }
         check_fields(asdict(self), checks, prefix="rerank.")
         return self

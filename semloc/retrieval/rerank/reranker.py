@@ -13,6 +13,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from semloc.retrieval.rerank.matching import MutualMatcher
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.rules import apply_rule, check_w
 from semloc.retrieval.search import SearchResult
+
+Q = TypeVar("Q")
+"""What a query is to :meth:`Reranker.shared_evidence` (an RGB array, or an image and its mask)."""
 
 Matcher = Callable[[LocalFeatures, LocalFeatures], np.ndarray]
 """Index pairs ``(s, 2)`` (query keypoint, candidate keypoint) of two images' features."""
@@ -105,24 +109,38 @@ class Reranker:
     def _candidate(self, row: int) -> LocalFeatures:
         return self.extractor.from_stored(*self.store.features(row))
 
-    def verified_pairs(self, features: LocalFeatures, row: int) -> tuple[LocalFeatures, np.ndarray]:
+    def matched_pairs(self, features: LocalFeatures, row: int) -> tuple[LocalFeatures, np.ndarray]:
         """Map row ``row``'s features and the ``(s, 2)`` index pairs (query keypoint,
-        candidate keypoint) of its matches with the query's ``features`` that the
-        geometric model verifies (timed into :attr:`times`)."""
+        candidate keypoint) of all its matches with the query's ``features``, before any
+        verification (timed into :attr:`times`)."""
         candidate = self._candidate(row)
         start = time.perf_counter()
         pairs = self.matcher(features, candidate)
-        matched = time.perf_counter()
+        self.times.matching_s += time.perf_counter() - start
+        self.times.pairs += 1
+        return candidate, pairs
+
+    def verify(
+        self, features: LocalFeatures, candidate: LocalFeatures, pairs: np.ndarray
+    ) -> np.ndarray:
+        """``(s,)`` bool: which of the index ``pairs`` the geometric model (MAGSAC) keeps
+        (timed into :attr:`times`)."""
+        start = time.perf_counter()
         mask = inlier_mask(
             features.points[pairs[:, 0]],
             candidate.points[pairs[:, 1]],
             self.options.geometry,
             self.options.threshold,
         )
-        self.times.matching_s += matched - start
-        self.times.verification_s += time.perf_counter() - matched
-        self.times.pairs += 1
-        return candidate, pairs[mask]
+        self.times.verification_s += time.perf_counter() - start
+        return mask
+
+    def verified_pairs(self, features: LocalFeatures, row: int) -> tuple[LocalFeatures, np.ndarray]:
+        """Map row ``row``'s features and the ``(s, 2)`` index pairs (query keypoint,
+        candidate keypoint) of its matches with the query's ``features`` that the
+        geometric model verifies (timed into :attr:`times`)."""
+        candidate, pairs = self.matched_pairs(features, row)
+        return candidate, pairs[self.verify(features, candidate, pairs)]
 
     def query_features(self, query: np.ndarray) -> LocalFeatures:
         """The local features of an RGB ``query`` (timed into :attr:`times`)."""
@@ -155,6 +173,18 @@ class Reranker:
         """The ``(m, k)`` inlier counts of each of ``results`` (lists of the same queries,
         e.g. several methods'): each query's features are extracted once and each pair of
         a query and a map image is matched once, however many lists name it."""
+        return self.shared_evidence(results, queries, self.query_inliers)
+
+    def shared_evidence(
+        self,
+        results: Sequence[SearchResult],
+        queries: Iterable[Q],
+        evidence: Callable[[Q, np.ndarray], np.ndarray],
+    ) -> list[np.ndarray]:
+        """``evidence(query, rows)`` (an array of ``len(rows)`` rows, e.g. inlier counts)
+        of each query with the distinct map rows among its first ``k`` candidates in any of
+        ``results``, spread back to each list: ``(m, k, ...)`` per list, so that a pair
+        named by several lists is matched once. Checks the lists and the query count."""
         k = self.options.k
         m = results[0].indices.shape[0]
         for result in results:
@@ -170,19 +200,19 @@ class Reranker:
                     f"{len(self.store)} images"
                 )
         heads = [result.indices[:, :k] for result in results]
-        counts = [np.zeros((m, k), dtype=np.int64) for _ in results]
-        seen = 0
+        found: list[np.ndarray] = []
         for i, query in enumerate(queries):
             if i >= m:
                 raise SemlocInputError(f"more query images than the {m} ranked lists")
             rows = np.unique(np.concatenate([head[i] for head in heads]))
-            found = dict(zip(rows.tolist(), self.query_inliers(query, rows).tolist(), strict=True))
-            for head, count in zip(heads, counts, strict=True):
-                count[i] = [found[int(row)] for row in head[i]]
-            seen = i + 1
-        if seen != m:
-            raise SemlocInputError(f"{seen} query images for {m} ranked lists")
-        return counts
+            values = np.asarray(evidence(query, rows))
+            found.append(np.stack([values[np.searchsorted(rows, head[i])] for head in heads]))
+        if len(found) != m:
+            raise SemlocInputError(f"{len(found)} query images for {m} ranked lists")
+        if not found:  # no query: nothing to match
+            return [np.zeros((0, k), dtype=np.int64) for _ in results]
+        stacked = np.stack(found, axis=1)  # (lists, m, k, ...)
+        return [stacked[j] for j in range(len(results))]
 
     def rerank(
         self, result: SearchResult, queries: Iterable[np.ndarray], w: float | None = None

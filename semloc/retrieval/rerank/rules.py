@@ -71,6 +71,13 @@ def apply_rule(
     return SearchResult(indices.astype(np.int64), distances.astype(np.float32))
 
 
+def top1_recall(scores: np.ndarray, hits: np.ndarray) -> float:
+    """Recall@1 of ``(m, k)`` candidate ``scores`` (higher is better; ties keep the global
+    order, as :func:`apply_rule` sorts) given the ``(m, >= k)`` bool ``hits``."""
+    top = np.argsort(-scores, axis=1, kind="stable")[:, 0]
+    return float(np.asarray(hits)[np.arange(len(top)), top].mean())
+
+
 def fit_w(
     result: SearchResult, inliers: np.ndarray, hits: np.ndarray, validation: np.ndarray
 ) -> tuple[float, dict[float, float]]:
@@ -92,7 +99,6 @@ def fit_w(
     recall = {}
     for w in W_GRID:
         scores = rule_scores(val_inliers, rows.distances[:, :k], "mixed", float(w))
-        top = np.argsort(-scores, axis=1, kind="stable")[:, 0]
-        recall[float(w)] = float(val_hits[np.arange(len(top)), top].mean())
+        recall[float(w)] = top1_recall(scores, val_hits)
     best = max(recall.values())
     return min(w for w, r in recall.items() if r == best), recall
