@@ -210,6 +210,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         seed=args.seed,
         rerank=args.rerank,
         rerank_k=args.rerank_k,
+        rerank_semantic=args.rerank_semantic,
     )
     print(f"report: {report}")
 
@@ -256,6 +257,14 @@ def _add_evaluate_command(sub) -> None:
     )
     p.add_argument(
         "--rerank-k", type=int, default=None, metavar="K", help="candidates re-ranked (10)"
+    )
+    p.add_argument(
+        "--rerank-semantic",
+        choices=["filter", "static", "fitted"],
+        default=None,
+        help="also semantic re-ranking: matches on sky and transient classes dropped, "
+        "disagreeing classes rejected, classes weighted (masks: --segmenter, else the "
+        "dataset's label maps)",
     )
     p.add_argument("--split", choices=["train", "val", "test"], default=None)
     p.add_argument("--out", required=True, help="report folder")

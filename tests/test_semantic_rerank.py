@@ -192,3 +192,64 @@ def test_the_semantic_option_is_checked_in_one_line():
     with pytest.raises(SemlocInputError, match=r"rerank\.semantic: expected one of"):
         RerankOptions(semantic="cars").check()
     assert make_matcher(RerankOptions(semantic="static").check()) is not None
+
+
+@pytest.mark.slow
+def test_evaluate_reports_plain_and_semantic_reranking_beside_the_global_list(
+    synthtown_tiny, tmp_path
+):
+    """SynthTown ``tiny`` with its ground-truth masks: the three lists side by side, and
+    each re-ranked one's points over its global list (and the semantic over the plain)
+    with a paired bootstrap interval."""
+    import json
+
+    from semloc.cli import main
+
+    out = tmp_path / "report"
+    argv = ["evaluate", "--data", str(synthtown_tiny), "--methods", "thumbnail", "--split", "test"]
+    assert (
+        main(
+            [
+                *argv,
+                "--rerank",
+                "sift",
+                "--rerank-k",
+                "3",
+                "--rerank-semantic",
+                "static",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    report = json.loads((out / "report.json").read_text())
+    plain, semantic = "thumbnail+rerank-sift", "thumbnail+rerank-sift+sem-static"
+    assert set(report["methods"]) == {"thumbnail", plain, semantic}
+    record = report["reranked"][semantic]
+    assert record["reranks"] == "thumbnail" and record["plain"] == plain
+    assert record["class_weights"]["Building"] == 1.0 and record["class_weights"]["Pole"] == 0.0
+    gains = report["rerank_gains"][semantic]["all"]
+    r1 = {m: report["methods"][m]["recall@n"]["1"] for m in report["methods"]}
+    over_global = gains["Recall@1 over global"]
+    assert over_global["over"] == "thumbnail"
+    assert over_global["points"] == pytest.approx(100 * (r1[semantic] - r1["thumbnail"]), abs=0.01)
+    low, high = over_global["ci95"]
+    assert low <= over_global["points"] <= high
+    assert gains["Recall@1 over plain"]["over"] == plain
+    assert "Re-ranking gains" in (out / "report.md").read_text()
+
+
+def test_semantic_reranking_without_masks_is_one_line(tmp_path, capsys):
+    """A VPR-Bench folder has no label maps: without --segmenter, one line, exit 2."""
+    from conftest import one_line_error
+    from test_rerank import vpr_set
+
+    out = tmp_path / "report"
+    argv = ["evaluate", "--data", str(vpr_set(tmp_path)), "--methods", "thumbnail"]
+    one_line_error(
+        capsys,
+        [*argv, "--rerank", "sift", "--rerank-semantic", "filter", "--out", str(out)],
+        "--rerank-semantic needs masks",
+    )
+    one_line_error(capsys, [*argv, "--rerank-semantic", "filter", "--out", str(out)], "--rerank")

@@ -11,7 +11,7 @@ from semloc.errors import SemlocInputError
 from semloc.evaluation.describers import checkpoint_describers, zoo_describers
 from semloc.evaluation.hybrids import hybrid_requests
 from semloc.evaluation.report import evaluate_and_report
-from semloc.evaluation.reranking import rerank_options
+from semloc.evaluation.reranking import mask_source, rerank_options
 from semloc.io import claim_output_dir
 from semloc.retrieval.scoring import MAX_N
 
@@ -30,6 +30,7 @@ def run_evaluation(
     seed: int = 0,
     rerank: str | None = None,
     rerank_k: int | None = None,
+    rerank_semantic: str | None = None,
 ) -> Path:
     """Evaluate ``methods`` (baselines, checkpoint files, zoo cards or bundles,
     ``SEGMENTER+SD``) on the dataset at ``data`` and write the report into ``out``;
@@ -41,8 +42,12 @@ def run_evaluation(
     is loaded (and so checked) before ``out`` is made; ``out`` must be new, empty or an
     earlier semloc output (:func:`~semloc.io.claim_output_dir`). ``rerank`` (a matcher:
     sift, orb, lightglue) adds each method's top ``rerank_k`` re-ranked by local matches
-    beside it."""
-    reranking = rerank_options(rerank, rerank_k, MAX_N)
+    beside it; ``rerank_semantic`` (filter, static, fitted) its semantic re-ranking too, with
+    the masks of ``segmenter`` or, without one, the dataset's label maps."""
+    reranking = rerank_options(rerank, rerank_k, MAX_N, rerank_semantic)
+    masks = None
+    if reranking is not None and reranking.semantic != "none":
+        masks = mask_source(segmenter)
     methods = list(methods)
     learnt = [m for m in methods if m not in BASELINES]
     pairs = list(hybrid_pairs)
@@ -69,4 +74,5 @@ def run_evaluation(
         hybrids=hybrids,
         seed=seed,
         reranking=reranking,
+        masks=masks,
     )

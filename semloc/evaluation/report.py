@@ -25,12 +25,14 @@ from semloc.evaluation.hybrids import (
     keep_scored,
     validation_queries,
 )
-from semloc.evaluation.reranking import add_reranked
+from semloc.evaluation.reranking import MaskSource, add_reranked
 from semloc.reporting.pipeline_report import (
     Outcomes,
     headline_outcomes,
     interval_table,
     panel_masks,
+    rerank_gains,
+    rerank_gains_markdown,
 )
 from semloc.reporting.report import write_report
 from semloc.reporting.spread import paired_bootstrap_ci
@@ -96,6 +98,7 @@ def evaluate_and_report(
     hybrids: Sequence[HybridRequest] = (),
     seed: int = 0,
     reranking: RerankOptions | None = None,
+    masks: MaskSource | None = None,
 ) -> Path:
     """Evaluate ``methods`` on the dataset at ``data`` (any reader: ``format``, detected
     when None) and write the report into ``out``; ``describers`` describe the methods that
@@ -103,13 +106,16 @@ def evaluate_and_report(
     ``hybrids`` fuse two of the methods, W chosen on validation queries (``seed``: of the
     random half used when the dataset has no val split to choose on). ``reranking`` adds
     each method re-ranked by local matches beside it
-    (:func:`~semloc.evaluation.reranking.add_reranked`)."""
+    (:func:`~semloc.evaluation.reranking.add_reranked`; ``masks`` label the images for
+    semantic re-ranking), with the points it gains over its global list."""
     table = read_dataset(data, format=format)
+    if masks is not None:
+        masks.check(table)
     database, queries = table.database_and_queries(split)
     ranked = rank_methods(database, queries, methods, describers=describers)
     extra: dict = {}
     if reranking is not None:
-        extra["reranked"] = add_reranked(ranked, database, queries, methods, reranking)
+        extra["reranked"] = add_reranked(ranked, database, queries, methods, reranking, masks)
     records: dict = {}
     if hybrids:
         inputs = sorted({m for h in hybrids for m in (h.ld, h.sd)})
@@ -126,6 +132,9 @@ def evaluate_and_report(
     if table.has_labels():
         images = {p.stem: p for p in save_contact_sheets(table, out / "contact_sheets")}
     sections = [comparisons_markdown(comparisons)] if comparisons else []
+    if "reranked" in extra:
+        extra["rerank_gains"] = rerank_gains(extra["reranked"], outcomes, panel_masks(queries))
+        sections.append(rerank_gains_markdown(extra["rerank_gains"], "Re-ranking gains"))
     extra |= {"comparisons": comparisons, "scored_queries": len(queries)}
     if records:
         sections.insert(0, hybrids_markdown(records))

@@ -4,10 +4,19 @@ Each method's top ``k`` is re-ranked by local matches (:mod:`semloc.retrieval.re
 the inlier rule: no parameter to fit) and reported beside it as
 ``<method>+rerank-<matcher>``, on the same queries. The map's local features are
 extracted once into a store in a temporary folder, shared by every method.
+
+With ``--rerank-semantic MODE`` each is also re-ranked semantically
+(:mod:`semloc.retrieval.rerank.semantic`), as ``<method>+rerank-<matcher>+sem-<MODE>``,
+from the same matches. The masks are the ``--segmenter``'s (the path the SD methods
+use: :meth:`~semloc.zoo.model.SegmentationModel.segment`), or, without one, the
+dataset's own label maps. ``fitted`` weights are cross-fitted on two seeded halves of
+the queries (each half scored by the weights of the other), so no query is scored by
+weights fitted on it.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict
@@ -17,31 +26,78 @@ from typing import Any
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from semloc.data.images import load_rgb
+from semloc.data.images import load_label, load_rgb
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
+from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
 from semloc.retrieval.rerank.map_features import build_map_features
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
 from semloc.retrieval.rerank.rules import apply_rule
+from semloc.retrieval.rerank.semantic import (
+    SemanticMatcher,
+    cross_fitted_scores,
+    mode_weights,
+    named_weights,
+    semantic_scores,
+)
 from semloc.retrieval.search import SearchResult
 
 
-def rerank_options(matcher: str | None, k: int | None, width: int) -> RerankOptions | None:
-    """The checked options of ``--rerank MATCHER --rerank-k K`` (None without
-    ``--rerank``); ``k`` may not exceed the ranked lists' ``width``."""
+def rerank_options(
+    matcher: str | None, k: int | None, width: int, semantic: str | None = None
+) -> RerankOptions | None:
+    """The checked options of ``--rerank MATCHER --rerank-k K --rerank-semantic MODE``
+    (None without ``--rerank``); ``k`` may not exceed the ranked lists' ``width``."""
     if matcher is None:
-        if k is not None:
-            raise SemlocInputError("--rerank-k: give --rerank MATCHER too")
+        for flag, given in (("--rerank-k", k), ("--rerank-semantic", semantic)):
+            if given is not None:
+                raise SemlocInputError(f"{flag}: give --rerank MATCHER too")
         return None
-    options = RerankOptions(matcher=matcher, k=10 if k is None else k).check()
+    options = RerankOptions(
+        matcher=matcher, k=10 if k is None else k, semantic=semantic or "none"
+    ).check()
     if options.k > width:
         raise SemlocInputError(f"--rerank-k: at most the {width} candidates ranked, got {k}")
     return options
 
 
-def reranked_name(method: str, options: RerankOptions) -> str:
-    return f"{method}+rerank-{options.matcher}"
+def reranked_name(method: str, options: RerankOptions, semantic: bool = False) -> str:
+    """``<method>+rerank-<matcher>``, with ``+sem-<mode>`` for its semantic re-ranking."""
+    plain = f"{method}+rerank-{options.matcher}"
+    return f"{plain}+sem-{options.semantic}" if semantic else plain
+
+
+class MaskSource:
+    """The label masks of a table's images: a segmentation bundle's predictions, or the
+    table's own label maps (``label_path``) without one."""
+
+    def __init__(self, segmenter: Any | None) -> None:
+        self.segmenter = segmenter
+
+    def identity(self) -> dict[str, str]:
+        """What labelled the masks (stored beside the map's keypoint classes)."""
+        if self.segmenter is None:
+            return {"masks": "ground truth (label_path)"}
+        return {"masks": str(self.segmenter.path)}
+
+    def check(self, table: GeoImageTable) -> None:
+        """Refuse ground-truth masks of a table without label maps (before any work)."""
+        if self.segmenter is None and not table.has_labels():
+            raise SemlocInputError(
+                f"{table.source}: --rerank-semantic needs masks: give --segmenter "
+                "CARD|BUNDLE, or a dataset whose every image has a label map"
+            )
+
+    def __call__(self, table: GeoImageTable) -> Iterator[np.ndarray]:
+        """One ``(H, W)`` uint8 mask per row, in row order."""
+        self.check(table)
+        if self.segmenter is None:
+            for path in table.column("label_path"):
+                yield load_label(table.resolve(path))
+            return
+        for path in table.paths():
+            yield self.segmenter.segment([table.resolve(path)])[0]
 
 
 def _images(table: GeoImageTable, what: str) -> Iterator[np.ndarray]:
@@ -54,30 +110,73 @@ def _images(table: GeoImageTable, what: str) -> Iterator[np.ndarray]:
             progress.advance(task)
 
 
+def mask_source(segmenter: str | os.PathLike | None) -> MaskSource:
+    """The masks of ``--segmenter`` (a segmentation card or bundle, loaded and checked
+    here), or of the dataset's label maps without one."""
+    if segmenter is None:
+        return MaskSource(None)
+    from semloc.zoo.model import SegmentationModel, load
+
+    model = load(segmenter)
+    if not isinstance(model, SegmentationModel):
+        raise SemlocInputError(f"--segmenter: {segmenter} is not a segmentation model")
+    return MaskSource(model)
+
+
 def add_reranked(
     ranked: dict[str, SearchResult],
     database: GeoImageTable,
     queries: GeoImageTable,
     methods: Sequence[str],
     options: RerankOptions,
+    masks: MaskSource | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Add the re-ranked list of each of ``methods`` to ``ranked``; return each one's
-    record: the method it re-ranks, the options, and the stage times."""
+    """Add the re-ranked list of each of ``methods`` to ``ranked`` (and its semantic one
+    when ``options.semantic`` is not ``none``, labelled by ``masks``); return each one's
+    record: the method it re-ranks (``plain``: the plain re-ranking beside a semantic
+    one), the options, the class weights, and the stage times."""
     extractor = make_extractor(options)
+    lists = [ranked[method] for method in methods]  # one pass over the queries for all
     with tempfile.TemporaryDirectory(prefix="semloc-rerank-") as tmp:
         images = _images(database, f"local features ({options.matcher}): map")
         store = build_map_features(database.paths(), images, extractor, Path(tmp) / "map")
         reranker = Reranker(options, store, extractor, make_matcher(options))
-        lists = [ranked[method] for method in methods]  # one pass over the queries for all
-        inliers = reranker.shared_inliers(lists, _images(queries, "re-ranking"))
+        if options.semantic == "none":
+            inliers = reranker.shared_inliers(lists, _images(queries, "re-ranking"))
+            found = [(counts, None) for counts in inliers]
+        else:
+            source = MaskSource(None) if masks is None else masks
+            matcher = SemanticMatcher.label_map(reranker, source(database), source.identity())
+            labelled = zip(_images(queries, "re-ranking"), source(queries), strict=True)
+            found = list(matcher.evidence(lists, labelled))
     stage_ms = {k: round(v, 2) for k, v in reranker.times.summary().items()}
+    settings = {**asdict(options), "size": list(options.size)}
     records = {}
-    for method, counts in zip(methods, inliers, strict=True):
+    for method, (counts, by_class) in zip(methods, found, strict=True):
         name = reranked_name(method, options)
         ranked[name] = apply_rule(ranked[method], counts, options.rule, options.w)
-        records[name] = {
-            "reranks": method,
-            "options": {**asdict(options), "size": list(options.size)},
-            "stage_ms": stage_ms,  # of the one pass shared by every method
-        }
+        # stage_ms: of the one pass shared by every method
+        records[name] = {"reranks": method, "options": settings, "stage_ms": stage_ms}
+        if by_class is None:
+            continue
+        scores, weights = _semantic_scores(ranked[method], by_class, options, database, queries)
+        semantic = reranked_name(method, options, semantic=True)
+        ranked[semantic] = apply_rule(ranked[method], scores, options.rule, options.w)
+        records[semantic] = {**records[name], "plain": name, "class_weights": weights}
     return records
+
+
+def _semantic_scores(
+    result: SearchResult,
+    by_class: np.ndarray,
+    options: RerankOptions,
+    database: GeoImageTable,
+    queries: GeoImageTable,
+) -> tuple[np.ndarray, Any]:
+    """The semantic scores of one list and its class weights (two halves' for ``fitted``)."""
+    if options.semantic != "fitted":
+        weights = mode_weights(options.semantic)
+        return semantic_scores(by_class, weights), named_weights(weights)
+    positives = positives_from_table(queries, database)
+    hits = is_positive_matrix(result.indices[:, : options.k], positives)
+    return cross_fitted_scores(by_class, hits)

@@ -7,6 +7,8 @@ A hybrid's gain is given in points (hundredths) of Recall@1 and Top-1 recall@5 m
 the better of its two inputs and over the best single method, as the thesis states
 its headline (Section 4.6), with a paired bootstrap 95 % interval over the test queries
 (:mod:`semloc.reporting.spread`): a gain whose interval holds 0 cannot be told from noise.
+A re-ranked method (the ``rerank`` stage) is compared the same way with its global list
+and, for semantic re-ranking, with plain re-ranking (:func:`rerank_gains`).
 """
 
 from __future__ import annotations
@@ -149,6 +151,48 @@ def gain_cell(gain: Mapping) -> str:
     ci = gain.get("ci95")
     interval = "" if ci is None else f" [{ci[0]:+.1f}, {ci[1]:+.1f}]"
     return f"{gain['points']:+.1f}{interval} ({gain['over']})"
+
+
+def rerank_gains(
+    records: Mapping[str, Mapping], outcomes: Outcomes, masks: Mapping[str, np.ndarray]
+) -> dict:
+    """``{reranked: {panel: {"<label> over global"|"<label> over plain": {"over", "points",
+    "ci95"}}}}``: each re-ranked method of ``records`` (``reranks``: its global list;
+    ``plain``: its plain re-ranking, for a semantic one) minus what it is compared with."""
+    gains: dict = {}
+    for name, record in records.items():
+        compared = {"global": record["reranks"]}
+        if record.get("plain"):
+            compared["plain"] = record["plain"]
+        for panel, mask in masks.items():
+            if not mask.any():
+                continue
+            entries = gains.setdefault(name, {}).setdefault(panel, {})
+            for label, wins in outcomes[name].items():
+                for what, other in compared.items():
+                    base = outcomes[other][label][mask]
+                    points = 100.0 * (float(wins[mask].mean()) - float(base.mean()))
+                    entries[f"{label} over {what}"] = {"over": other, "points": round(points, 2)}
+    add_intervals(gains, [outcomes], [dict(masks)])
+    return gains
+
+
+def rerank_gains_markdown(gains: Mapping, title: str) -> str:
+    """The gains table: one row per re-ranked method and panel."""
+    labels = sorted(
+        {text for panels in gains.values() for entries in panels.values() for text in entries}
+    )
+    rows = [
+        (name, panel, [entries.get(text) for text in labels])
+        for name, panels in gains.items()
+        for panel, entries in panels.items()
+    ]
+    intro = (
+        "Points of the re-ranked method minus its global list (and, for semantic re-ranking, "
+        "minus plain re-ranking of the same list); [95 % paired bootstrap interval over the "
+        "queries]. An interval that holds 0 is no evidence of a difference."
+    )
+    return interval_table(title, intro, "Re-ranked", labels, rows)
 
 
 def panel_gains(schema: Mapping, hybrids: Mapping[str, Mapping]) -> dict:

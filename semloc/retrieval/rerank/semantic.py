@@ -236,3 +236,24 @@ class SemanticMatcher:
             k = found[0].shape[1]
             return [(f, np.zeros((0, k, N_CLASSES), dtype=np.int64)) for f in found]
         return [(f[..., 0], f[..., 1:]) for f in found]
+
+
+def cross_fitted_scores(
+    by_class: np.ndarray, hits: np.ndarray, seed: int = 0
+) -> tuple[np.ndarray, list[dict[str, float]]]:
+    """``(m, k)`` ``fitted`` scores where no query's weights saw it: the queries are cut
+    into two seeded halves, the weights fitted on each (:func:`fit_class_weights`) score
+    the other. For sets without validation queries of their own (``semloc evaluate``,
+    SPED, Corridor). Returns the scores and the two halves' weights by class name."""
+    m = len(by_class)
+    if m < 2:
+        raise SemlocInputError(f"rerank.semantic: fitted needs at least 2 queries, got {m}")
+    half = np.zeros(m, dtype=bool)
+    half[np.random.default_rng(seed).permutation(m)[: m // 2]] = True
+    scores = np.zeros(by_class.shape[:2])
+    fitted = []
+    for fit_rows in (half, ~half):
+        weights, _ = fit_class_weights(by_class, hits, fit_rows)
+        scores[~fit_rows] = semantic_scores(by_class[~fit_rows], weights)
+        fitted.append(named_weights(weights))
+    return scores, fitted
