@@ -30,7 +30,7 @@ from semloc.data.images import load_label, load_rgb
 from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
-from semloc.retrieval.rerank.map_features import build_map_features
+from semloc.retrieval.rerank.map_features import build_map_features, open_map_features
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
 from semloc.retrieval.rerank.rules import apply_rule
@@ -123,6 +123,41 @@ def mask_source(segmenter: str | os.PathLike | None) -> MaskSource:
     return MaskSource(model)
 
 
+def match_lists(
+    lists: Sequence[SearchResult],
+    database: GeoImageTable,
+    queries: GeoImageTable,
+    options: RerankOptions,
+    store_path: Path,
+    masks: MaskSource | None = None,
+) -> tuple[list[tuple[np.ndarray, np.ndarray | None]], dict[str, float]]:
+    """Match each query with the first ``k`` candidates of every one of ``lists`` (each
+    pair once) against the map's local features at ``store_path`` (extracted there unless
+    a store of these settings and images is there already, as after an interruption).
+    Returns per list ``(plain (m, k) inliers, by_class (m, k, N_CLASSES) semantic inliers
+    or None when options.semantic is none)`` and the stage times (ms)."""
+    extractor = make_extractor(options)
+    try:
+        store = open_map_features(store_path, extractor, database.paths())
+    except SemlocInputError:
+        images = _images(database, f"local features ({options.matcher}): map")
+        store = build_map_features(database.paths(), images, extractor, store_path)
+    reranker = Reranker(options, store, extractor, make_matcher(options))
+    found: list[tuple[np.ndarray, np.ndarray | None]]
+    if options.semantic == "none":
+        inliers = reranker.shared_inliers(lists, _images(queries, "re-ranking"))
+        found = [(counts, None) for counts in inliers]
+    else:
+        source = MaskSource(None) if masks is None else masks
+        try:
+            matcher = SemanticMatcher.open(reranker, source.identity())
+        except SemlocInputError:
+            matcher = SemanticMatcher.label_map(reranker, source(database), source.identity())
+        labelled = zip(_images(queries, "re-ranking"), source(queries), strict=True)
+        found = [(plain, by_class) for plain, by_class in matcher.evidence(lists, labelled)]
+    return found, {k: round(v, 2) for k, v in reranker.times.summary().items()}
+
+
 def add_reranked(
     ranked: dict[str, SearchResult],
     database: GeoImageTable,
@@ -135,21 +170,9 @@ def add_reranked(
     when ``options.semantic`` is not ``none``, labelled by ``masks``); return each one's
     record: the method it re-ranks (``plain``: the plain re-ranking beside a semantic
     one), the options, the class weights, and the stage times."""
-    extractor = make_extractor(options)
     lists = [ranked[method] for method in methods]  # one pass over the queries for all
     with tempfile.TemporaryDirectory(prefix="semloc-rerank-") as tmp:
-        images = _images(database, f"local features ({options.matcher}): map")
-        store = build_map_features(database.paths(), images, extractor, Path(tmp) / "map")
-        reranker = Reranker(options, store, extractor, make_matcher(options))
-        if options.semantic == "none":
-            inliers = reranker.shared_inliers(lists, _images(queries, "re-ranking"))
-            found = [(counts, None) for counts in inliers]
-        else:
-            source = MaskSource(None) if masks is None else masks
-            matcher = SemanticMatcher.label_map(reranker, source(database), source.identity())
-            labelled = zip(_images(queries, "re-ranking"), source(queries), strict=True)
-            found = list(matcher.evidence(lists, labelled))
-    stage_ms = {k: round(v, 2) for k, v in reranker.times.summary().items()}
+        found, stage_ms = match_lists(lists, database, queries, options, Path(tmp) / "map", masks)
     settings = {**asdict(options), "size": list(options.size)}
     records = {}
     for method, (counts, by_class) in zip(methods, found, strict=True):

@@ -31,6 +31,7 @@ from semloc.errors import (
 from semloc.fit.lightning_cli import config_files
 from semloc.retrieval.list_fusion.adaptive import HYBRID_RULES
 from semloc.retrieval.method_registry import SINGLE_METHODS
+from semloc.retrieval.rerank.options import SEMANTIC_MODES, RerankOptions
 
 # section -> field -> (type(s), default); a default of REQUIRED must be given.
 REQUIRED = object()
@@ -90,6 +91,18 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "ratio": ((int, float), 1.0),
     },
     "hybrid": {"pairs": (dict, {"hybrid_dl": ["ld_netvlad", "sd_netvlad"]})},
+    # re-ranking of the test lists by local matches (no stage when methods is empty)
+    "rerank": {
+        "methods": (list, []),  # single methods and hybrid names to re-rank
+        "matcher": (str, "sift"),
+        "k": (int, 10),
+        "rule": (str, "inliers"),  # inliers, or mixed (w fitted on val)
+        "semantic": ((str, list), "none"),  # none, or modes beside plain: filter static fitted
+        "size": (list, [240, 320]),  # matching size (H, W)
+        "max_keypoints": (int, 512),
+        "geometry": (str, "homography"),
+        "features": (str, "aliked"),  # lightglue's keypoints: aliked or disk
+    },
     "evaluation": {
         "radius_m": ((int, float), 25.0),
         "k": (int, 10),
@@ -399,7 +412,35 @@ def validate(raw: Mapping, folder: Path) -> dict:
     if cfg["keypoint"]["method"] not in ("sift", "orb"):
         raise SemlocInputError(f"keypoint.method: sift or orb, got {cfg['keypoint']['method']!r}")
     cfg["hybrid"]["pairs"] = _hybrid_pairs(cfg["hybrid"]["pairs"])
+    _check_rerank(cfg)
     return cfg
+
+
+def _check_rerank(cfg: dict) -> None:
+    """The ``rerank`` block: methods among the single methods and the hybrids, k at most
+    ``evaluation.k`` (the lists' width), every option checked by
+    :meth:`~semloc.retrieval.rerank.options.RerankOptions.check`; ``semantic`` becomes a
+    list of modes (empty: plain re-ranking only)."""
+    rerank = cfg["rerank"]
+    known = [*SINGLE_METHODS, *cfg["hybrid"]["pairs"]]
+    for method in rerank["methods"]:
+        if method not in known:
+            raise SemlocInputError(f"rerank.methods: {method!r} is not one of {', '.join(known)}")
+    modes = rerank["semantic"] if isinstance(rerank["semantic"], list) else [rerank["semantic"]]
+    for mode in modes:
+        if mode not in SEMANTIC_MODES:
+            raise SemlocInputError(
+                f"rerank.semantic: expected {', '.join(SEMANTIC_MODES)} or a list of them, "
+                f"got {mode!r}"
+            )
+    rerank["semantic"] = [mode for mode in dict.fromkeys(modes) if mode != "none"]
+    size = rerank["size"]
+    options = {k: v for k, v in rerank.items() if k not in ("methods", "semantic", "size")}
+    RerankOptions(**options, size=tuple(size) if isinstance(size, list) else size).check()
+    if rerank["k"] > cfg["evaluation"]["k"]:
+        raise SemlocInputError(
+            f"rerank.k: at most evaluation.k ({cfg['evaluation']['k']}), got {rerank['k']}"
+        )
 
 
 # where a config names a file or folder: (section path, field)

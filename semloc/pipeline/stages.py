@@ -433,6 +433,14 @@ def _search(ctx: Context) -> Outputs:
     return {"results": str(ctx.folder), "hybrids": hybrids}
 
 
+def _rerank(ctx: Context) -> Outputs:
+    """The ``rerank`` block's methods re-ranked on val and test (plain and semantic)."""
+    from semloc.pipeline.rerank_stage import run_rerank
+
+    table, results = ctx.outputs["masks"]["table"], ctx.outputs["search"]["results"]
+    return run_rerank(ctx.cfg, table, results, ctx.folder)
+
+
 def _report(ctx: Context) -> Outputs:
     from semloc.pipeline.cache import resumed_stages
     from semloc.reporting.pipeline_report import write_pipeline_report
@@ -512,6 +520,11 @@ STAGES: tuple[Stage, ...] = (
     Stage("report", ("masks", "search"), _section("evaluation"), _report),
 )
 STAGE_NAMES = tuple(stage.name for stage in STAGES)
+# with a rerank block: the rerank stage before the report, which reads it
+RERANKED = (
+    Stage("rerank", ("masks", "search"), _section("rerank"), _rerank),
+    Stage("report", ("masks", "search", "rerank"), _section("evaluation"), _report),
+)
 SHARED_STAGES = ("data", "split")  # the dataset and its split: the same for every seed
 # with segmentation.reuse: no segmenter trained, these two stages in their place
 REUSED_SEGMENTER = {
@@ -552,11 +565,15 @@ def stages_for(cfg: dict) -> tuple[Stage, ...]:
     """The stages a run of ``cfg`` runs, in order: :data:`STAGES`, or with
     ``segmentation.reuse`` (the thesis segmented Malaga with the RobotCar Retrained-2
     model, without retraining) all but ``teacher`` and ``retrain``, with
-    ``pseudo_labels`` keeping every row and ``masks`` reading the reused checkpoint."""
-    if cfg["segmentation"]["reuse"] is None:
-        return STAGES
-    return tuple(
-        REUSED_SEGMENTER.get(stage.name, stage)
-        for stage in STAGES
-        if stage.name not in ("teacher", "retrain")
-    )
+    ``pseudo_labels`` keeping every row and ``masks`` reading the reused checkpoint. With
+    ``rerank.methods``, the ``rerank`` stage runs before the report (:data:`RERANKED`)."""
+    stages = STAGES
+    if cfg["segmentation"]["reuse"] is not None:
+        stages = tuple(
+            REUSED_SEGMENTER.get(stage.name, stage)
+            for stage in STAGES
+            if stage.name not in ("teacher", "retrain")
+        )
+    if cfg.get("rerank", {}).get("methods"):
+        stages = (*stages[:-1], *RERANKED)
+    return stages

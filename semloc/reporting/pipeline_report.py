@@ -240,7 +240,10 @@ def write_pipeline_report(
     database, queries = table.database_and_queries("test")
     ranked = load_results(Path(outputs["search"]["results"]) / "test")
     hybrids = outputs["search"]["hybrids"]
-    order = [m for m in (*SINGLE_METHODS, *hybrids) if m in ranked]
+    reranked = outputs.get("rerank", {}).get("reranked", {})
+    if reranked:
+        ranked |= load_results(Path(outputs["rerank"]["results"]) / "test")
+    order = [m for m in (*SINGLE_METHODS, *hybrids, *reranked) if m in ranked]
     results = {
         m: evaluate(ranked[m].indices, queries, database, radius_m=ev["radius_m"]) for m in order
     }
@@ -256,6 +259,11 @@ def write_pipeline_report(
     add_intervals(gains, [outcomes], [panel_masks(queries)])
     headline = gains_markdown(gains, "Gains of the hybrids (points, test split)")
     per_condition = gains_markdown(gains, "Gains per condition (points, test split)", True)
+    sections, details = [headline], [per_condition]
+    reranking = rerank_gains(reranked, outcomes, panel_masks(queries)) if reranked else {}
+    if reranking:
+        title = "Re-ranking gains (points, test split)"
+        sections.append(rerank_gains_markdown(reranking, title))
     primary = "hybrid_dl" if "hybrid_dl" in hybrids else next(iter(hybrids), None)
     notes = [
         f"Test split of {os.path.relpath(outputs['masks']['table'], out)}: {len(queries)} "
@@ -283,6 +291,8 @@ def write_pipeline_report(
         "gains": gains,
         "resumed_stages": list(resumed),
     }
+    if reranked:
+        extra |= {"reranked": reranked, "rerank_gains": reranking}
     title = "semloc pipeline report"
     return write_report(
         results,
@@ -290,7 +300,7 @@ def write_pipeline_report(
         title,
         images=images,
         notes=notes,
-        sections=[headline],
+        sections=sections,
         extra=extra,
-        detail_sections=[per_condition],
+        detail_sections=details,
     )
