@@ -8,6 +8,14 @@ parameter), and the mixed rule whose ``w`` is cross-fitted: fitted on one seeded
 the queries and applied to the other, then the other way round, so every query is scored
 by a ``w`` fitted without it.
 
+Semantic (``--semantic``): the same pairs re-ranked semantically
+(semloc.retrieval.rerank.semantic), masks by the zoo segmenter ``deeplab-camvid`` on
+every photograph: matches on sky and transient classes dropped and disagreeing classes
+rejected before MAGSAC, then the ``filter``, ``static`` and (cross-fitted, as the mixed
+rule's w) ``fitted`` class weights, beside plain re-ranking from the same matches. The
+queries are matched in chunks cached under runs/bench-rerank/, so a run stopped at its
+time limit continues where it stopped.
+
 Latency: a fresh process per (matcher, k) re-ranks the first ``--latency-queries`` SPED
 queries at k = 10, 25, 50, with the query extraction, matching per pair and
 verification per pair timed apart; its peak RSS is recorded.
@@ -27,7 +35,7 @@ import resource
 import subprocess
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +45,7 @@ from semloc.data.images import load_rgb
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.evaluation.describers import zoo_describers
+from semloc.evaluation.reranking import mask_source, match_lists
 from semloc.io import write_json_atomic
 from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
@@ -44,6 +53,11 @@ from semloc.retrieval.rerank.map_features import build_map_features, store_name
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.reranker import Reranker, StageTimes, make_extractor
 from semloc.retrieval.rerank.rules import apply_rule, fit_w
+from semloc.retrieval.rerank.semantic import (
+    cross_fitted_scores,
+    mode_weights,
+    semantic_scores,
+)
 from semloc.retrieval.search import SearchResult
 
 REPO = Path(__file__).resolve().parents[1]
@@ -51,6 +65,12 @@ LD = "netvlad-ld-imagenet"
 LIST_K = 50  # width of the global lists (the largest latency k)
 NS = (1, 5, 10)
 COMMAND = "OMP_NUM_THREADS=1 flock /tmp/semloc.lock python scripts/bench_rerank.py"
+SEMANTIC_COMMAND = (
+    "flock /tmp/semloc.lock python scripts/bench_rerank.py --semantic --skip-accuracy "
+    "--skip-latency (2 torch threads; resumable pieces under timeout)"
+)
+SEGMENTER = "deeplab-camvid"
+CHUNK = 50  # queries matched per cached piece
 
 
 def cpu() -> dict:
@@ -157,6 +177,60 @@ def accuracy(name: str, data: Path, work: Path, matchers: list[str], k: int, siz
     return out
 
 
+def semantic_evidence(
+    options: RerankOptions, found: SearchResult, database, queries, work: Path
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Plain ``(m, k)`` and per-class ``(m, k, classes)`` inliers of every query, matched
+    :data:`CHUNK` queries at a time, each chunk cached (resumable); and the stage times."""
+    store, _ = map_store(replace(options, semantic="none"), database, work)
+    masks = mask_source(SEGMENTER)
+    plain, by_class, times = [], [], {}
+    for start in range(0, len(queries), CHUNK):
+        rows = np.arange(len(queries))
+        rows = (rows >= start) & (rows < start + CHUNK)
+        cache = work / f"semantic-{store.name}-k{options.k}-{start:05d}.npz"
+        if not cache.is_file():
+            part = SearchResult(found.indices[rows], found.distances[rows])
+            [(p, b)], times = match_lists(
+                [part], database, queries.subset(rows), options, store, masks
+            )
+            np.savez(cache, plain=p, by_class=b, ms=json.dumps(times))
+            print("semantic", store.name, start, times, flush=True)
+        with np.load(cache) as z:
+            plain.append(z["plain"])
+            by_class.append(z["by_class"])
+            times = json.loads(str(z["ms"]))
+    return np.concatenate(plain), np.concatenate(by_class), times
+
+
+def semantic_accuracy(name: str, data: Path, work: Path, matchers: list[str], k: int, size):
+    """Plain and semantic re-ranking of the LD model's top ``k`` from the same matches."""
+    database, queries, found = global_lists(data, work)
+    hits = is_positive_matrix(found.indices[:, :k], positives_from_table(queries, database))
+    out: dict = {"masks": SEGMENTER, "command": SEMANTIC_COMMAND, "k": k, "size": list(size)}
+    for matcher in matchers:
+        options = RerankOptions(matcher=matcher, k=k, size=size, semantic="filter").check()
+        plain, by_class, times = semantic_evidence(options, found, database, queries, work)
+
+        def reranked(scores: np.ndarray) -> dict:
+            return recall(apply_rule(found, scores, "inliers").indices, queries, database)
+
+        entry: dict = {"plain_inliers_rule": reranked(plain)}
+        for mode in ("filter", "static"):
+            entry[mode] = reranked(semantic_scores(by_class, mode_weights(mode)))
+        scores, weights = cross_fitted_scores(by_class, hits)
+        entry["fitted_cross_fitted"] = {**reranked(scores), "weights_per_half": weights}
+        kept = by_class.sum(axis=2)
+        entry["median_inliers_top1_global"] = {
+            "plain": float(np.median(plain[:, 0])),
+            "semantic_filter": float(np.median(kept[:, 0])),
+        }
+        entry["stage_ms_last_chunk"] = times
+        out[matcher] = entry
+        print(name, matcher, json.dumps(entry), flush=True)
+    return out
+
+
 def latency_worker(spec: dict) -> dict:
     """One (matcher, keypoints, threads, k) latency run in this process: stage times and
     peak RSS."""
@@ -236,6 +310,7 @@ def main() -> int:
         metavar="MATCHER:KEYPOINTS:THREADS",
     )
     parser.add_argument("--skip-accuracy", action="store_true")
+    parser.add_argument("--semantic", action="store_true", help="plain vs semantic re-ranking")
     parser.add_argument("--skip-latency", action="store_true")
     parser.add_argument("--work", default=str(REPO / "runs" / "bench-rerank"))
     parser.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "rerank.json"))
@@ -255,6 +330,13 @@ def main() -> int:
             result = accuracy(name, data, work, args.matchers, args.k, size)
             earlier = report.setdefault("accuracy", {}).get(name, {}).get("reranked", {})
             report["accuracy"][name] = {**result, "reranked": {**earlier, **result["reranked"]}}
+            write_json_atomic(out_path, report)
+    if args.semantic:
+        for name in args.datasets:
+            data, work = Path(args.data) / name, Path(args.work) / name
+            result = semantic_accuracy(name, data, work, args.matchers, args.k, size)
+            entry = report.setdefault("accuracy", {}).setdefault(name, {})
+            entry["semantic"] = {**entry.get("semantic", {}), **result}
             write_json_atomic(out_path, report)
     if args.skip_latency:
         return 0

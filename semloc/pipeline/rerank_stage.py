@@ -48,29 +48,29 @@ def rerank_options(block: dict, k: int) -> RerankOptions:
 
 def _evidence(
     folder: Path, split: str, lists: list[SearchResult], tables: tuple, options: RerankOptions
-) -> list[tuple[np.ndarray, np.ndarray | None]]:
-    """The split's evidence per list, read back from ``<split>/evidence.npz`` when there."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The split's ``(lists, m, k)`` plain inliers and ``(lists, m, k, classes)`` semantic
+    ones (empty without semantic modes), read back from ``evidence/<split>.npz`` when there."""
     cache = folder / "evidence" / f"{split}.npz"
-    if cache.is_file():
-        with np.load(cache) as saved:
-            plain, by_class = saved["plain"], saved["by_class"]
-        return [(plain[j], by_class[j] if by_class.size else None) for j in range(len(lists))]
-    database, queries = tables
-    store = folder / "features" / f"{split}.{options.matcher}"
-    masks = MaskSource(None) if options.semantic != "none" else None
-    found, _ = match_lists(lists, database, queries, options, store, masks)
-    plain = np.stack([p for p, _ in found])
-    by_class = np.stack([b for _, b in found]) if found[0][1] is not None else np.zeros(0)
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    write_with_atomic(cache, lambda tmp: np.savez(tmp, plain=plain, by_class=by_class))
-    return [(plain[j], by_class[j] if by_class.size else None) for j in range(len(lists))]
+    if not cache.is_file():
+        database, queries = tables
+        store = folder / "features" / f"{split}.{options.matcher}"
+        masks = MaskSource(None) if options.semantic != "none" else None
+        found, _ = match_lists(lists, database, queries, options, store, masks)
+        plain = np.stack([p for p, _ in found])
+        semantic = [b for _, b in found if b is not None]
+        by_class = np.stack(semantic) if semantic else np.zeros(0)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        write_with_atomic(cache, lambda tmp: np.savez(tmp, plain=plain, by_class=by_class))
+    with np.load(cache) as saved:
+        return saved["plain"], saved["by_class"]
 
 
 def run_rerank(cfg: dict, table: str, results: str, folder: Path) -> dict[str, Any]:
     """The stage: re-rank, fit on val, save both splits' lists; returns its outputs."""
     block, radius = cfg["rerank"], cfg["evaluation"]["radius_m"]
     labelled = GeoImageTable.load(table)  # label_path: the run's predicted masks
-    scores: dict[str, dict[str, np.ndarray]] = {}  # split -> name -> (m, k) scores
+    scores: dict[str, dict[str, np.ndarray]] = {}  # split -> name -> inliers (by class)
     found_lists: dict[str, dict[str, SearchResult]] = {}
     hits: dict[str, np.ndarray] = {}
     for split in SPLITS:
@@ -80,15 +80,15 @@ def run_rerank(cfg: dict, table: str, results: str, folder: Path) -> dict[str, A
         options = rerank_options(block, min(block["k"], lists[0].indices.shape[1]))
         positives = positives_from_table(tables[1], tables[0], radius_m=radius)
         found_lists[split] = ranked
-        evidence = _evidence(folder, split, lists, tables, options)
+        plain, by_class = _evidence(folder, split, lists, tables, options)
         scores[split] = {}
-        for method, (plain, by_class) in zip(block["methods"], evidence, strict=True):
+        for j, method in enumerate(block["methods"]):
             hits[f"{split}/{method}"] = is_positive_matrix(
                 ranked[method].indices[:, : options.k], positives
             )
-            scores[split][reranked_name(method, options)] = plain
-            for mode in block["semantic"]:
-                scores[split][f"{method}/{mode}"] = by_class
+            scores[split][reranked_name(method, options)] = plain[j]
+            if block["semantic"]:
+                scores[split][f"{method}/by_class"] = by_class[j]
     return _fitted_and_saved(cfg, folder, scores, found_lists, hits)
 
 
@@ -118,11 +118,11 @@ def _fitted_and_saved(
             plain: ("none", {s: scores[s][plain].astype(np.float64) for s in SPLITS}, None)
         }
         for mode in block["semantic"]:
-            by_class = {s: scores[s][f"{method}/{mode}"] for s in SPLITS}
-            weights = _class_weights(mode, by_class["val"], val_hits)
+            by_class = {s: scores[s][f"{method}/by_class"] for s in SPLITS}
+            fitted = _class_weights(mode, by_class["val"], val_hits)
             name = reranked_name(method, replace(options, semantic=mode), semantic=True)
-            per_split = {s: semantic_scores(by_class[s], weights) for s in SPLITS}
-            variants[name] = (mode, per_split, weights)
+            per_split = {s: semantic_scores(by_class[s], fitted) for s in SPLITS}
+            variants[name] = (mode, per_split, fitted)
         for name, (mode, per_split, weights) in variants.items():
             w = None
             if block["rule"] == "mixed":
