@@ -29,8 +29,8 @@ from semloc.evaluation.reranking import MaskSource, add_reranked
 from semloc.reporting.pipeline_report import (
     Outcomes,
     headline_outcomes,
-    interval_table,
     panel_masks,
+    panel_table,
     rerank_gains,
     rerank_gains_markdown,
 )
@@ -72,20 +72,12 @@ def method_comparisons(outcomes: Outcomes, masks: Mapping[str, np.ndarray]) -> d
 
 def comparisons_markdown(comparisons: Mapping) -> str:
     """The comparisons table, one row per method and panel."""
-    labels = sorted(
-        {text for panels in comparisons.values() for entries in panels.values() for text in entries}
-    )
-    rows = [
-        (method, panel, [entries.get(text) for text in labels])
-        for method, panels in comparisons.items()
-        for panel, entries in panels.items()
-    ]
     intro = (
         "Points of the method minus the best other method of the panel; [95 % paired "
         "bootstrap interval over the queries]. An interval that holds 0 is no evidence of a "
         "difference."
     )
-    return interval_table("Differences between the methods", intro, "Method", labels, rows)
+    return panel_table(comparisons, "Differences between the methods", intro, "Method")
 
 
 def evaluate_and_report(

@@ -177,22 +177,28 @@ def rerank_gains(
     return gains
 
 
-def rerank_gains_markdown(gains: Mapping, title: str) -> str:
-    """The gains table: one row per re-ranked method and panel."""
+def panel_table(by_name: Mapping, title: str, intro: str, first_column: str) -> str:
+    """:func:`interval_table` of ``{name: {panel: {column: difference}}}``: one row per
+    name and panel, one column per column text found (sorted)."""
     labels = sorted(
-        {text for panels in gains.values() for entries in panels.values() for text in entries}
+        {text for panels in by_name.values() for entries in panels.values() for text in entries}
     )
     rows = [
         (name, panel, [entries.get(text) for text in labels])
-        for name, panels in gains.items()
+        for name, panels in by_name.items()
         for panel, entries in panels.items()
     ]
+    return interval_table(title, intro, first_column, labels, rows)
+
+
+def rerank_gains_markdown(gains: Mapping, title: str) -> str:
+    """The gains table: one row per re-ranked method and panel."""
     intro = (
         "Points of the re-ranked method minus its global list (and, for semantic re-ranking, "
         "minus plain re-ranking of the same list); [95 % paired bootstrap interval over the "
         "queries]. An interval that holds 0 is no evidence of a difference."
     )
-    return interval_table(title, intro, "Re-ranked", labels, rows)
+    return panel_table(gains, title, intro, "Re-ranked")
 
 
 def panel_gains(schema: Mapping, hybrids: Mapping[str, Mapping]) -> dict:
