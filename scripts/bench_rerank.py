@@ -46,7 +46,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.evaluation.describers import zoo_describers
 from semloc.evaluation.reranking import mask_source, match_lists
-from semloc.io import write_json_atomic
+from semloc.io import write_json_atomic, write_with_atomic
 from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
 from semloc.retrieval.rerank.map_features import build_map_features, store_name
@@ -194,7 +194,8 @@ def semantic_evidence(
             [(p, b)], times = match_lists(
                 [part], database, queries.subset(rows), options, store, masks
             )
-            np.savez(cache, plain=p, by_class=b, ms=json.dumps(times))
+            arrays = {"plain": p, "by_class": b, "ms": json.dumps(times)}
+            write_with_atomic(cache, lambda tmp, arrays=arrays: np.savez(tmp, **arrays))
             print("semantic", store.name, start, times, flush=True)
         with np.load(cache) as z:
             plain.append(z["plain"])
