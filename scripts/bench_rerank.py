@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from semloc.data.images import load_rgb
+from semloc.data.palette import CAMVID_CLASSES
 from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.evaluation.describers import zoo_describers
@@ -219,8 +220,12 @@ def semantic_accuracy(name: str, data: Path, work: Path, matchers: list[str], k:
         entry: dict = {"plain_inliers_rule": reranked(plain)}
         for mode in ("filter", "static"):
             entry[mode] = reranked(semantic_scores(by_class, mode_weights(mode)))
-        scores, weights = cross_fitted_scores(by_class, hits)
-        entry["fitted_cross_fitted"] = {**reranked(scores), "weights_per_half": weights}
+        scores, weights = cross_fitted_scores(plain, by_class, hits)
+        entry["fitted_cross_fitted"] = {**reranked(scores), "choice_per_half": weights}
+        entry["kept_inliers_by_class"] = {  # of all k candidates, summed over the queries
+            name: int(n) for name, n in zip(CAMVID_CLASSES, by_class.sum(axis=(0, 1)), strict=True)
+        }
+        entry["inliers_total"] = {"plain": int(plain.sum()), "semantic": int(by_class.sum())}
         kept = by_class.sum(axis=2)
         entry["median_inliers_top1_global"] = {
             "plain": float(np.median(plain[:, 0])),

@@ -17,7 +17,10 @@ from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
 from semloc.retrieval.rerank.semantic import (
     SemanticMatcher,
+    chosen_scores,
+    cross_fitted_scores,
     fit_class_weights,
+    fit_semantic,
     keypoint_classes,
     mode_weights,
     semantic_scores,
@@ -186,6 +189,27 @@ def test_fitted_weights_follow_the_validation_rows_only():
     assert same == recall and again.tolist() == weights.tolist()
     with pytest.raises(SemlocInputError, match="validation mask"):
         fit_class_weights(by_class, hits, np.zeros(m, bool))
+
+
+def test_fitted_falls_back_to_plain_where_semantics_do_not_help_on_validation():
+    """Validation rows where plain inliers (column 1 wins) beat every class weighting
+    (column 0 has more semantic inliers in every class): fitted is plain there; where
+    a weighting wins it is chosen. Cross-fitting scores each half by the other's choice."""
+    m, k = 8, 2
+    plain = np.tile([[3, 9]], (m, 1))
+    by_class = np.zeros((m, k, N_CLASSES), np.int64)
+    by_class[:, 0, [BUILDING, TREE]] = 4
+    by_class[:, 1, [BUILDING, TREE]] = 1
+    hits = np.zeros((m, k), bool)
+    hits[:, 1] = True
+    every = np.ones(m, bool)
+    assert fit_semantic(plain, by_class, hits, every) == (None, 1.0)
+    assert chosen_scores(plain, by_class, None).tolist() == plain.tolist()
+    scores, chosen = cross_fitted_scores(plain, by_class, hits)
+    assert chosen == ["plain", "plain"] and (scores.argmax(axis=1) == 1).all()
+    hits = ~hits  # now the semantic evidence is right
+    weights, recall = fit_semantic(plain, by_class, hits, every)
+    assert recall == 1.0 and weights is not None and weights[BUILDING] > 0
 
 
 def test_the_semantic_option_is_checked_in_one_line():

@@ -9,9 +9,9 @@ With ``--rerank-semantic MODE`` each is also re-ranked semantically
 (:mod:`semloc.retrieval.rerank.semantic`), as ``<method>+rerank-<matcher>+sem-<MODE>``,
 from the same matches. The masks are the ``--segmenter``'s (the path the SD methods
 use: :meth:`~semloc.zoo.model.SegmentationModel.segment`), or, without one, the
-dataset's own label maps. ``fitted`` weights are cross-fitted on two seeded halves of
-the queries (each half scored by the weights of the other), so no query is scored by
-weights fitted on it.
+dataset's own label maps. ``fitted`` weights (or plain re-ranking, where they do not beat
+it) are cross-fitted on two seeded halves of the queries (each half scored by the choice
+made on the other), so no query is scored by a choice made on it.
 """
 
 from __future__ import annotations
@@ -182,7 +182,9 @@ def add_reranked(
         records[name] = {"reranks": method, "options": settings, "stage_ms": stage_ms}
         if by_class is None:
             continue
-        scores, weights = _semantic_scores(ranked[method], by_class, options, database, queries)
+        scores, weights = _semantic_scores(
+            ranked[method], counts, by_class, options, database, queries
+        )
         semantic = reranked_name(method, options, semantic=True)
         ranked[semantic] = apply_rule(ranked[method], scores, options.rule, options.w)
         records[semantic] = {**records[name], "plain": name, "class_weights": weights}
@@ -191,6 +193,7 @@ def add_reranked(
 
 def _semantic_scores(
     result: SearchResult,
+    plain: np.ndarray,
     by_class: np.ndarray,
     options: RerankOptions,
     database: GeoImageTable,
@@ -202,4 +205,4 @@ def _semantic_scores(
         return semantic_scores(by_class, weights), named_weights(weights)
     positives = positives_from_table(queries, database)
     hits = is_positive_matrix(result.indices[:, : options.k], positives)
-    return cross_fitted_scores(by_class, hits)
+    return cross_fitted_scores(plain, by_class, hits)

@@ -6,10 +6,11 @@ the first ``rerank.k`` candidates of every listed method (each pair once:
 classes (the run's own segmenter's masks, the ``masks`` stage's label maps) kept in
 ``features/<split>.*`` and the matches' evidence in ``evidence/<split>.npz``, so an
 interrupted stage resumes where it stopped. Whatever is fitted is fitted on val and
-applied to test: the ``fitted`` class weights (:func:`~semloc.retrieval.rerank.semantic.
-fit_class_weights`) and, for the ``mixed`` rule, its ``w`` (:func:`~semloc.retrieval.
-rerank.rules.fit_w`). Lists are saved as ``<split>/<method>+rerank-<matcher>[+sem-<mode>]
-.npz`` (the search stage's format) and described in ``rerank.json``.
+applied to test: the ``fitted`` class weights, or plain re-ranking where they do not
+beat it on val (:func:`~semloc.retrieval.rerank.semantic.fit_semantic`), and, for the
+``mixed`` rule, its ``w`` (:func:`~semloc.retrieval.rerank.rules.fit_w`). Lists are
+saved as ``<split>/<method>+rerank-<matcher>[+sem-<mode>].npz`` (the search stage's
+format) and described in ``rerank.json``.
 """
 
 from __future__ import annotations
@@ -27,10 +28,10 @@ from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
 from semloc.retrieval.rerank.options import RerankOptions
 from semloc.retrieval.rerank.rules import apply_rule, fit_w
 from semloc.retrieval.rerank.semantic import (
-    fit_class_weights,
+    chosen_scores,
+    fit_semantic,
     mode_weights,
     named_weights,
-    semantic_scores,
 )
 from semloc.retrieval.search import SearchResult, load_results, save_results
 
@@ -92,12 +93,15 @@ def run_rerank(cfg: dict, table: str, results: str, folder: Path) -> dict[str, A
     return _fitted_and_saved(cfg, folder, scores, found_lists, hits)
 
 
-def _class_weights(mode: str, val_by_class: np.ndarray, val_hits: np.ndarray) -> np.ndarray:
-    """The weights of ``mode``: fixed, or ``fitted`` on every val query."""
+def _class_weights(
+    mode: str, val_plain: np.ndarray, val_by_class: np.ndarray, val_hits: np.ndarray
+) -> np.ndarray | None:
+    """The weights of ``mode``: fixed, or ``fitted`` on every val query (None: plain
+    re-ranking, where the fitted weights do not beat it there)."""
     if mode != "fitted":
         return mode_weights(mode)
     every = np.ones(len(val_hits), dtype=bool)
-    return fit_class_weights(val_by_class, val_hits, every)[0]
+    return fit_semantic(val_plain, val_by_class, val_hits, every)[0]
 
 
 def _fitted_and_saved(
@@ -119,9 +123,9 @@ def _fitted_and_saved(
         }
         for mode in block["semantic"]:
             by_class = {s: scores[s][f"{method}/by_class"] for s in SPLITS}
-            fitted = _class_weights(mode, by_class["val"], val_hits)
+            fitted = _class_weights(mode, scores["val"][plain], by_class["val"], val_hits)
             name = reranked_name(method, replace(options, semantic=mode), semantic=True)
-            per_split = {s: semantic_scores(by_class[s], fitted) for s in SPLITS}
+            per_split = {s: chosen_scores(scores[s][plain], by_class[s], fitted) for s in SPLITS}
             variants[name] = (mode, per_split, fitted)
         for name, (mode, per_split, weights) in variants.items():
             w = None
@@ -135,6 +139,7 @@ def _fitted_and_saved(
                 "reranks": method,
                 "plain": None if mode == "none" else plain,
                 "semantic": mode,
+                # None for plain, and for a fitted mode that fell back to plain
                 "class_weights": None if weights is None else named_weights(weights),
                 "w": w,
                 "options": {**asdict(options), "size": list(options.size), "semantic": mode},

@@ -30,7 +30,10 @@ The weights (``RerankOptions.semantic``, :data:`~semloc.retrieval.rerank.options
   coordinate search, from the filter's weights, over :data:`WEIGHT_GRID` for one class at
   a time, keeping a change only where it raises the validation Recall@1 (two sweeps).
   It is small (7 numbers, each from 4 values) and each weight reads as "how much an
-  inlier on this class is worth"; with no validation gain it stays the filter.
+  inlier on this class is worth"; with no validation gain it stays the filter. Where the
+  weighted semantic inliers do not beat plain re-ranking on the validation queries,
+  ``fitted`` is plain re-ranking (:func:`fit_semantic`), as a hybrid that does not beat
+  its better input is that input: semantics are used where they were seen to help.
 """
 
 from __future__ import annotations
@@ -238,22 +241,48 @@ class SemanticMatcher:
         return [(f[..., 0], f[..., 1:]) for f in found]
 
 
+def fit_semantic(
+    plain: np.ndarray, by_class: np.ndarray, hits: np.ndarray, validation: np.ndarray
+) -> tuple[np.ndarray | None, float]:
+    """The ``fitted`` mode's choice on the ``validation`` rows: the class weights of
+    :func:`fit_class_weights`, or None (plain re-ranking's ``(m, k)`` inlier counts
+    ``plain``) where those do not beat plain re-ranking's validation Recall@1, as a
+    hybrid that does not beat its better input falls back to it. With the validation
+    Recall@1 of what is chosen."""
+    weights, recall = fit_class_weights(by_class, hits, validation)
+    validation = np.asarray(validation, dtype=bool)
+    val_plain = np.asarray(plain, dtype=np.float64)[validation]
+    plain_recall = top1_recall(val_plain, np.asarray(hits)[validation, : val_plain.shape[1]])
+    return (None, plain_recall) if plain_recall >= recall else (weights, recall)
+
+
+def chosen_scores(
+    plain: np.ndarray, by_class: np.ndarray, weights: np.ndarray | None
+) -> np.ndarray:
+    """``(m, k)`` scores of :func:`fit_semantic`'s choice: weighted semantic inliers, or
+    plain inliers where it chose None."""
+    if weights is None:
+        return np.asarray(plain, dtype=np.float64)
+    return semantic_scores(by_class, weights)
+
+
 def cross_fitted_scores(
-    by_class: np.ndarray, hits: np.ndarray, seed: int = 0
-) -> tuple[np.ndarray, list[dict[str, float]]]:
-    """``(m, k)`` ``fitted`` scores where no query's weights saw it: the queries are cut
-    into two seeded halves, the weights fitted on each (:func:`fit_class_weights`) score
-    the other. For sets without validation queries of their own (``semloc evaluate``,
-    SPED, Corridor). Returns the scores and the two halves' weights by class name."""
+    plain: np.ndarray, by_class: np.ndarray, hits: np.ndarray, seed: int = 0
+) -> tuple[np.ndarray, list[dict[str, float] | str]]:
+    """``(m, k)`` ``fitted`` scores where no query's choice saw it: the queries are cut
+    into two seeded halves, the choice of :func:`fit_semantic` on each scores the other.
+    For sets without validation queries of their own (``semloc evaluate``, SPED,
+    Corridor). Returns the scores and each half's choice: weights by class name, or
+    ``"plain"``."""
     m = len(by_class)
     if m < 2:
         raise SemlocInputError(f"rerank.semantic: fitted needs at least 2 queries, got {m}")
     half = np.zeros(m, dtype=bool)
     half[np.random.default_rng(seed).permutation(m)[: m // 2]] = True
     scores = np.zeros(by_class.shape[:2])
-    fitted = []
+    chosen: list[dict[str, float] | str] = []
     for fit_rows in (half, ~half):
-        weights, _ = fit_class_weights(by_class, hits, fit_rows)
-        scores[~fit_rows] = semantic_scores(by_class[~fit_rows], weights)
-        fitted.append(named_weights(weights))
-    return scores, fitted
+        weights, _ = fit_semantic(plain, by_class, hits, fit_rows)
+        scores[~fit_rows] = chosen_scores(plain[~fit_rows], by_class[~fit_rows], weights)
+        chosen.append("plain" if weights is None else named_weights(weights))
+    return scores, chosen
