@@ -76,7 +76,8 @@ def test_the_stage_reranks_fits_on_val_resumes_and_reports(searched, tmp_path):
     static = outputs["reranked"]["ld_netvlad+rerank-sift+sem-static"]
     assert static["plain"] == "ld_netvlad+rerank-sift" and static["class_weights"]["Tree"] == 1.0
     fitted = outputs["reranked"]["ld_netvlad+rerank-sift+sem-fitted"]["class_weights"]
-    assert fitted["Sky"] == fitted["Car"] == 0.0  # dropped classes stay out
+    # plain where the weights do not beat it on val, else dropped classes stay out
+    assert fitted is None or fitted["Sky"] == fitted["Car"] == 0.0
     test = load_results(folder / "test")
     global_test = load_results(results / "test")["ld_netvlad"]
     for name in names:  # the top 3 reordered, the tail kept
