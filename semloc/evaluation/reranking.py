@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,7 @@ from semloc.data.table import GeoImageTable
 from semloc.errors import SemlocInputError
 from semloc.retrieval.metrics import is_positive_matrix, positives_from_table
 from semloc.retrieval.rerank.map_features import build_map_features, open_map_features
-from semloc.retrieval.rerank.options import RerankOptions
+from semloc.retrieval.rerank.options import RerankOptions, cli_options
 from semloc.retrieval.rerank.reranker import Reranker, make_extractor, make_matcher
 from semloc.retrieval.rerank.rules import apply_rule
 from semloc.retrieval.rerank.semantic import (
@@ -48,18 +48,12 @@ def rerank_options(
     matcher: str | None, k: int | None, width: int, semantic: str | None = None
 ) -> RerankOptions | None:
     """The checked options of ``--rerank MATCHER --rerank-k K --rerank-semantic MODE``
-    (None without ``--rerank``); ``k`` may not exceed the ranked lists' ``width``."""
-    if matcher is None:
-        for flag, given in (("--rerank-k", k), ("--rerank-semantic", semantic)):
-            if given is not None:
-                raise SemlocInputError(f"{flag}: give --rerank MATCHER too")
-        return None
-    options = RerankOptions(
-        matcher=matcher, k=10 if k is None else k, semantic=semantic or "none"
-    ).check()
-    if options.k > width:
-        raise SemlocInputError(f"--rerank-k: at most the {width} candidates ranked, got {k}")
-    return options
+    (None without ``--rerank``); ``k`` (10 by default) may not exceed the ranked lists'
+    ``width``."""
+    if matcher is None and semantic is not None:
+        raise SemlocInputError("--rerank-semantic: give --rerank MATCHER too")
+    options = cli_options(matcher, k, width, 10, "the candidates ranked")
+    return None if options is None else replace(options, semantic=semantic or "none").check()
 
 
 def reranked_name(method: str, options: RerankOptions, semantic: bool = False) -> str:
