@@ -209,7 +209,13 @@ def semantic_accuracy(name: str, data: Path, work: Path, matchers: list[str], k:
     """Plain and semantic re-ranking of the LD model's top ``k`` from the same matches."""
     database, queries, found = global_lists(data, work)
     hits = is_positive_matrix(found.indices[:, :k], positives_from_table(queries, database))
-    out: dict = {"masks": SEGMENTER, "command": SEMANTIC_COMMAND, "k": k, "size": list(size)}
+    out: dict = {
+        "masks": SEGMENTER,
+        "command": SEMANTIC_COMMAND,
+        "cpu": cpu(),
+        "k": k,
+        "size": list(size),
+    }
     for matcher in matchers:
         options = RerankOptions(matcher=matcher, k=k, size=size, semantic="filter").check()
         plain, by_class, times = semantic_evidence(options, found, database, queries, work)
@@ -327,9 +333,10 @@ def main() -> int:
         return 0
     out_path = Path(args.out)
     report = json.loads(out_path.read_text()) if out_path.is_file() else {}
-    report |= {"benchmark": "rerank", "command": COMMAND, "cpu": cpu(), "ld_model": LD}
     size = tuple(args.size)
-    report["matching_size"] = list(size)
+    if not (args.skip_accuracy and args.skip_latency):  # the figures these keys describe
+        report |= {"benchmark": "rerank", "command": COMMAND, "cpu": cpu(), "ld_model": LD}
+        report["matching_size"] = list(size)
     if not args.skip_accuracy:
         for name in args.datasets:
             data, work = Path(args.data) / name, Path(args.work) / name
