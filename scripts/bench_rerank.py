@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -47,6 +46,7 @@ from semloc.data.readers import read_dataset
 from semloc.data.table import GeoImageTable
 from semloc.evaluation.describers import zoo_describers
 from semloc.evaluation.reranking import mask_source, match_lists
+from semloc.hardware import cpu_record
 from semloc.io import write_json_atomic, write_with_atomic
 from semloc.retrieval.index import build_index
 from semloc.retrieval.metrics import evaluate, is_positive_matrix, positives_from_table
@@ -76,23 +76,7 @@ CHUNK = 50  # queries matched per cached piece
 
 def cpu() -> dict:
     """The machine the numbers come from."""
-    model = next(
-        (
-            line.split(":", 1)[1].strip()
-            for line in subprocess.run(
-                ["lscpu"], capture_output=True, text=True
-            ).stdout.splitlines()
-            if line.startswith("Model name")
-        ),
-        platform.processor(),
-    )
-    return {
-        "lscpu_model_name": model,
-        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "torch_threads": torch.get_num_threads(),
-        "cores": os.cpu_count(),
-        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
-    }
+    return {**cpu_record(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
 
 
 def images(table: GeoImageTable):
