@@ -7,6 +7,8 @@ A hybrid's gain is given in points (hundredths) of Recall@1 and Top-1 recall@5 m
 the better of its two inputs and over the best single method, as the thesis states
 its headline (Section 4.6), with a paired bootstrap 95 % interval over the test queries
 (:mod:`semloc.reporting.spread`): a gain whose interval holds 0 cannot be told from noise.
+A re-ranked method (the ``rerank`` stage) is compared the same way with its global list
+and, for semantic re-ranking, with plain re-ranking (:func:`rerank_gains`).
 """
 
 from __future__ import annotations
@@ -151,6 +153,54 @@ def gain_cell(gain: Mapping) -> str:
     return f"{gain['points']:+.1f}{interval} ({gain['over']})"
 
 
+def rerank_gains(
+    records: Mapping[str, Mapping], outcomes: Outcomes, masks: Mapping[str, np.ndarray]
+) -> dict:
+    """``{reranked: {panel: {"<label> over global"|"<label> over plain": {"over", "points",
+    "ci95"}}}}``: each re-ranked method of ``records`` (``reranks``: its global list;
+    ``plain``: its plain re-ranking, for a semantic one) minus what it is compared with."""
+    gains: dict = {}
+    for name, record in records.items():
+        compared = {"global": record["reranks"]}
+        if record.get("plain"):
+            compared["plain"] = record["plain"]
+        for panel, mask in masks.items():
+            if not mask.any():
+                continue
+            entries = gains.setdefault(name, {}).setdefault(panel, {})
+            for label, wins in outcomes[name].items():
+                for what, other in compared.items():
+                    base = outcomes[other][label][mask]
+                    points = 100.0 * (float(wins[mask].mean()) - float(base.mean()))
+                    entries[f"{label} over {what}"] = {"over": other, "points": round(points, 2)}
+    add_intervals(gains, [outcomes], [dict(masks)])
+    return gains
+
+
+def panel_table(by_name: Mapping, title: str, intro: str, first_column: str) -> str:
+    """:func:`interval_table` of ``{name: {panel: {column: difference}}}``: one row per
+    name and panel, one column per column text found (sorted)."""
+    labels = sorted(
+        {text for panels in by_name.values() for entries in panels.values() for text in entries}
+    )
+    rows = [
+        (name, panel, [entries.get(text) for text in labels])
+        for name, panels in by_name.items()
+        for panel, entries in panels.items()
+    ]
+    return interval_table(title, intro, first_column, labels, rows)
+
+
+def rerank_gains_markdown(gains: Mapping, title: str) -> str:
+    """The gains table: one row per re-ranked method and panel."""
+    intro = (
+        "Points of the re-ranked method minus its global list (and, for semantic re-ranking, "
+        "minus plain re-ranking of the same list); [95 % paired bootstrap interval over the "
+        "queries]. An interval that holds 0 is no evidence of a difference."
+    )
+    return panel_table(gains, title, intro, "Re-ranked")
+
+
 def panel_gains(schema: Mapping, hybrids: Mapping[str, Mapping]) -> dict:
     """``{hybrid: {panel: hybrid_gains(...)}}`` of a report's summary schema."""
     panels = {"all": schema["methods"]} | {
@@ -196,7 +246,10 @@ def write_pipeline_report(
     database, queries = table.database_and_queries("test")
     ranked = load_results(Path(outputs["search"]["results"]) / "test")
     hybrids = outputs["search"]["hybrids"]
-    order = [m for m in (*SINGLE_METHODS, *hybrids) if m in ranked]
+    reranked = outputs.get("rerank", {}).get("reranked", {})
+    if reranked:
+        ranked |= load_results(Path(outputs["rerank"]["results"]) / "test")
+    order = [m for m in (*SINGLE_METHODS, *hybrids, *reranked) if m in ranked]
     results = {
         m: evaluate(ranked[m].indices, queries, database, radius_m=ev["radius_m"]) for m in order
     }
@@ -212,6 +265,11 @@ def write_pipeline_report(
     add_intervals(gains, [outcomes], [panel_masks(queries)])
     headline = gains_markdown(gains, "Gains of the hybrids (points, test split)")
     per_condition = gains_markdown(gains, "Gains per condition (points, test split)", True)
+    sections, details = [headline], [per_condition]
+    reranking = rerank_gains(reranked, outcomes, panel_masks(queries)) if reranked else {}
+    if reranking:
+        title = "Re-ranking gains (points, test split)"
+        sections.append(rerank_gains_markdown(reranking, title))
     primary = "hybrid_dl" if "hybrid_dl" in hybrids else next(iter(hybrids), None)
     notes = [
         f"Test split of {os.path.relpath(outputs['masks']['table'], out)}: {len(queries)} "
@@ -239,6 +297,8 @@ def write_pipeline_report(
         "gains": gains,
         "resumed_stages": list(resumed),
     }
+    if reranked:
+        extra |= {"reranked": reranked, "rerank_gains": reranking}
     title = "semloc pipeline report"
     return write_report(
         results,
@@ -246,7 +306,7 @@ def write_pipeline_report(
         title,
         images=images,
         notes=notes,
-        sections=[headline],
+        sections=sections,
         extra=extra,
-        detail_sections=[per_condition],
+        detail_sections=details,
     )
