@@ -325,20 +325,21 @@ def main() -> int:
         for name in args.datasets:
             data, work = Path(args.data) / name, Path(args.work) / name
             result = accuracy(name, data, work, args.matchers, args.k, size)
-            earlier = report.setdefault("accuracy", {}).get(name, {}).get("reranked", {})
-            report["accuracy"][name] = {**result, "reranked": {**earlier, **result["reranked"]}}
+            earlier = report.get(name, {}).get("reranked", {})
+            report[name] = {**report.get(name, {}), **result}
+            report[name]["reranked"] = {**earlier, **result["reranked"]}
             write_json_atomic(out_path, report)
     if args.semantic:
         for name in args.datasets:
             data, work = Path(args.data) / name, Path(args.work) / name
             result = semantic_accuracy(name, data, work, args.matchers, args.k, size)
-            entry = report.setdefault("accuracy", {}).setdefault(name, {})
+            entry = report.setdefault(name, {})
             entry["semantic"] = {**entry.get("semantic", {}), **result}
             write_json_atomic(out_path, report)
     if args.skip_latency:
         return 0
     sped = Path(args.data) / "sped"
-    timed = report.setdefault("latency_sped", {})
+    timed = report.setdefault("latency", {"dataset": "sped"})
     timed["queries"] = args.latency_queries
     timed["note"] = (
         "a fresh process per configuration (matcher:keypoints:torch threads) and k; "
