@@ -91,6 +91,8 @@ def read_options(section: object, where: str, list_k: int) -> RerankOptions:
         raise SemlocInputError(f"{where}: {exc}") from None
     if options.k > list_k:
         raise SemlocInputError(f"{where}: rerank.k {options.k} exceeds fusion.k {list_k}")
+    if options.semantic != "none":  # a bundle stores no keypoint classes
+        raise SemlocInputError(f"{where}: rerank.semantic: a bundle re-ranks plainly (none)")
     try:
         check_w(options.rule, options.w)
     except SemlocInputError as exc:
