@@ -188,6 +188,12 @@ def test_a_changed_feature_store_or_bad_rerank_options_are_one_line(
     store.write_bytes(bytes(data))
     query = str(photos / "IMG_0001.jpg")
     one_line_error(capsys, ["localize", "--bundle", str(broken), query], "local-features")
+    semantic = tmp_path / "semantic"
+    shutil.copytree(rerank_bundle, semantic)
+    spec = semantic / "localizer.yaml"
+    spec.write_text(spec.read_text().replace("semantic: none", "semantic: filter"))
+    write_checksums(semantic)
+    one_line_error(capsys, ["localize", "--bundle", str(semantic), query], "re-ranks plainly")
     argv = ["map", "build", "--images", str(photos), *MODELS, "--out", str(tmp_path / "m")]
     one_line_error(capsys, [*argv, "--k", "3", "--rerank", "sift", "--rerank-k", "4"], "--rerank-k")
     one_line_error(capsys, [*argv, "--rerank-k", "2"], "--rerank-k: give --rerank")
