@@ -300,8 +300,10 @@ def export_localizer(
         if rerank is not None:
             spec["rerank"] = write_map_features(tmp, database, rerank)
         localizer = bundle_localizer(tmp, spec, models, database)
+        fits_on_val = fusion_model is None or localizer.reranker is not None
+        val_descriptors = _describe_table(models, val) if fits_on_val else {}  # described once
         if fusion_model is None:
-            val_found = localizer.search(_describe_table(models, val))
+            val_found = localizer.search(val_descriptors)
             adaptive = None
             if rule == "adaptive":
                 weights, _ = fit_adaptive(val_found["sd"], val_found["ld"], val, database)
@@ -315,7 +317,7 @@ def export_localizer(
             localizer.adaptive = adaptive_rule(spec["fusion"], str(tmp / LOCALIZER_FILE))
             localizer.reference = read_reference(tmp / REFERENCE_FILE)
         if localizer.reranker is not None:  # the mixed rule's w, on the validation queries
-            val_fused = localizer.search(_describe_table(models, val))["fused"]
+            val_fused = localizer.search(val_descriptors)["fused"]
             localizer.reranker, record = localizer.reranker.fitted_on(
                 val_fused, table_images(val), val, database
             )
